@@ -25,13 +25,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from benchmarks.study import ci, claim, compare, fmt, release, spawn_workers, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "rccar_runs"
@@ -88,26 +87,6 @@ def _done(run: Run, steps: int) -> bool:
 
 # --- running ------------------------------------------------------------------------------------------
 
-def _lock(work: Path, name: str) -> bool:
-    """Claim a run for this worker (an O_EXCL lock file holding the pid; stale locks are taken over)."""
-    lock = work / "locks" / f"{name}.lock"
-    lock.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            os.write(fd, str(os.getpid()).encode())
-            os.close(fd)
-            return True
-        except FileExistsError:
-            try:
-                pid = int(lock.read_text() or 0)
-                os.kill(pid, 0)
-                return False  # another live worker has it
-            except (ValueError, ProcessLookupError, PermissionError):
-                lock.unlink(missing_ok=True)
-    return False
-
-
 def run_one(run: Run, steps: int, envs: int, work: Path, eval_episodes: int, plot: bool) -> dict[str, Any]:
     """Train (or resume) one run, evaluate it and write ``RUNS/<name>.json``."""
     from robots.rccar.eval import evaluate, plot_episode
@@ -135,9 +114,7 @@ def run_one(run: Run, steps: int, envs: int, work: Path, eval_episodes: int, plo
         record["plot"] = str(plot_episode(res, RUNS / f"{run.name}.png").relative_to(RESULTS.parent))
         res.pop("trace")
     res.pop("checkpoint", None)
-    tmp = RUNS / f"{run.name}.json.tmp"
-    tmp.write_text(json.dumps(record, indent=1, allow_nan=True))
-    os.replace(tmp, RUNS / f"{run.name}.json")
+    write_json(RUNS / f"{run.name}.json", record)
     return record
 
 
@@ -159,7 +136,7 @@ def worker(args) -> None:
     for run in plan():
         if only and run.group not in only:
             continue
-        if _done(run, args.steps) or not _lock(work, run.name):
+        if _done(run, args.steps) or not claim(work, run.name):
             continue
         try:
             if _done(run, args.steps):
@@ -177,7 +154,7 @@ def worker(args) -> None:
                   f"{ev['unpenalized_reward']:.1f}, {ev['control_frequency_hz']:.2f} Hz, parked "
                   f"{100 * ev['parked_fraction']:.0f}%", flush=True)
         finally:
-            (work / "locks" / f"{run.name}.lock").unlink(missing_ok=True)
+            release(work, run.name)
 
 
 def run_all(args) -> None:
@@ -185,47 +162,19 @@ def run_all(args) -> None:
     if args.workers == 1:
         worker(args)
         return
-    cmd = [sys.executable, "-m", "benchmarks.rccar_study", "worker", "--steps", str(args.steps), "--envs",
-           str(args.envs), "--work", args.work, "--eval-episodes", str(args.eval_episodes)]
+    argv = ["--steps", str(args.steps), "--envs", str(args.envs), "--work", args.work,
+            "--eval-episodes", str(args.eval_episodes)]
     if args.only:
-        cmd += ["--only", args.only]
+        argv += ["--only", args.only]
     if args.no_plot:
-        cmd.append("--no-plot")
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    procs = []
-    for i in range(args.workers):
-        procs.append(subprocess.Popen(cmd, env=env))
-        time.sleep(2.0)
-    codes = [p.wait() for p in procs]
-    if any(codes):
-        raise SystemExit(f"rccar_study: a worker failed (exit codes {codes})")
+        argv.append("--no-plot")
+    spawn_workers("benchmarks.rccar_study", argv, args.workers, "rccar_study")
 
 
 # --- aggregation --------------------------------------------------------------------------------------
 
 def _load() -> list[dict[str, Any]]:
     return [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
-
-
-def _ci(vals: list[float]) -> tuple[float, float]:
-    from tarc_core.stats import bootstrap_ci
-
-    return bootstrap_ci(vals) if len(vals) >= 2 else (math.nan, math.nan)
-
-
-def _compare(a: list[float], b: list[float]) -> dict[str, Any]:
-    from tarc_core.stats import bootstrap_ci, permutation_test, tost
-
-    if len(a) < 2 or len(b) < 2:
-        return {"n": [len(a), len(b)]}
-    t = tost(a, b)
-    return {"n": [len(a), len(b)], "delta": t.diff, "delta_ci": list(bootstrap_ci(a, b)),
-            "permutation_p": permutation_test(a, b), "tost_p": t.p, "tost_margin": t.margin,
-            "equivalent": t.equivalent}
-
-
-def _fmt(x: float, d: int = 2) -> str:
-    return "nan" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{d}f}"
 
 
 def _fill_train_start_evals(recs: list[dict[str, Any]], work: Path, episodes: int) -> None:
@@ -243,13 +192,13 @@ def _method_stats(main: list[dict[str, Any]], key: str) -> dict[str, Any]:
     main = [r for r in main if key in r]
     methods = [m for m, _ in MAIN if any(r["method"] == m for r in main)]
     per = {m: {k: [r[key][k] for r in main if r["method"] == m] for k in METRICS} for m in methods}
-    table = {m: {k: {"mean": float(np.mean(v)), "ci": list(_ci(v)), "seeds": v} for k, v in per[m].items()}
+    table = {m: {k: {"mean": float(np.mean(v)), "ci": list(ci(v)), "seeds": v} for k, v in per[m].items()}
              for m in methods}
     comparisons: dict[str, Any] = {}
     for t, base in MATCHED.items():
         for b in (base, "PPO-30Hz"):
             if t in per and b in per:
-                comparisons[f"{t} vs {b}"] = {k: _compare(per[t][k], per[b][k])
+                comparisons[f"{t} vs {b}"] = {k: compare(per[t][k], per[b][k])
                                               for k in ("unpenalized_reward", "penalized_reward", "throttle_travel")}
     travel = {}
     if "PPO-30Hz" in per:
@@ -314,7 +263,7 @@ def _claims(st: dict[str, Any]) -> list[str]:
     lines = []
     for m, f in st["settled_frequency"].items():
         at_min = abs(f["measured_hz"] - f["f_min_hz"]) < 0.05 * f["f_min_hz"]
-        lines.append(f"- **{m} settles at {f['measured_hz']:.2f} Hz** (CI {_fmt(f['ci'][0])}-{_fmt(f['ci'][1])}); paper: "
+        lines.append(f"- **{m} settles at {f['measured_hz']:.2f} Hz** (CI {fmt(f['ci'][0])}-{fmt(f['ci'][1])}); paper: "
                      f"~{f['paper_hz']:g} Hz. " + ("It sits at its lower bound f_max / i = "
                                                    f"{f['f_min_hz']:g} Hz (always the longest hold)." if at_min else
                                                    f"Lower bound f_max / i = {f['f_min_hz']:g} Hz."))
@@ -388,7 +337,7 @@ def _write_note(s: dict[str, Any]) -> None:
                 "|---|---|---|---|---|---|---|---|"]
         for m in st["methods"]:
             r = st["table"][m]
-            cell = lambda k, d=2: f"{_fmt(r[k]['mean'], d)} [{_fmt(r[k]['ci'][0], d)}, {_fmt(r[k]['ci'][1], d)}]"  # noqa: E731
+            cell = lambda k, d=2: f"{fmt(r[k]['mean'], d)} [{fmt(r[k]['ci'][0], d)}, {fmt(r[k]['ci'][1], d)}]"  # noqa: E731
             out.append(f"| {m} | {len(r['penalized_reward']['seeds'])} | {cell('penalized_reward')} | "
                        f"{cell('unpenalized_reward')} | {cell('control_frequency_hz')} | {cell('queries_per_episode', 1)} | "
                        f"{cell('throttle_travel')} | {100 * r['parked_fraction']['mean']:.0f}% |")
@@ -400,12 +349,12 @@ def _write_note(s: dict[str, Any]) -> None:
         for r in s["budget_study"]:
             out.append(f"| {r['K']:g} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
                        f"({'within' if r['within_5pct'] else 'outside'} 5%) | {r['eval_ratio']:.3f} | {r['final_lambda']:.3f} | "
-                       f"{r['unpenalized_reward']:.1f} | {_fmt(r['unpenalized_reward_train_starts'], 1)} |")
+                       f"{r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} |")
         out += ["", "Plot: `rccar_budget.png`. Paper (figure 3, Go1): realised ratio within 5% of K for every K.", ""]
     if s["cost_sweep"]:
         out += [f"## Query-cost sensitivity (TARC-{COST_HOLD}, seed 0; appendix C)", "",
                 "| c | unpenalised (eval starts) | unpenalised (train starts) | control freq (Hz) |", "|---|---|---|---|"]
-        out += [f"| {r['c']:g} | {r['unpenalized_reward']:.1f} | {_fmt(r['unpenalized_reward_train_starts'], 1)} | "
+        out += [f"| {r['c']:g} | {r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} | "
                 f"{r['control_frequency_hz']:.2f} |" for r in s["cost_sweep"]]
         out += ["", "Paper: the RC car's frequency is insensitive to c (each TARC-i keeps its rate).", ""]
     out += ["Learning curves: `rccar_learning_curves.png`; one evaluation episode per method (seed 0): "
@@ -438,10 +387,10 @@ def _print(s: dict[str, Any]) -> None:
         for m in st["methods"]:
             r = t[m]
             pen, unp = r["penalized_reward"], r["unpenalized_reward"]
-            print(f"{m:<10} {len(pen['seeds']):>5} {_fmt(pen['mean']):>8} [{_fmt(pen['ci'][0])}, {_fmt(pen['ci'][1])}]"
-                  f" {_fmt(unp['mean']):>8} [{_fmt(unp['ci'][0])}, {_fmt(unp['ci'][1])}]"
-                  f" {_fmt(r['control_frequency_hz']['mean']):>8} {_fmt(r['queries_per_episode']['mean'], 1):>8}"
-                  f" {_fmt(r['throttle_travel']['mean']):>8} {_fmt(100 * r['parked_fraction']['mean'], 0):>6}%")
+            print(f"{m:<10} {len(pen['seeds']):>5} {fmt(pen['mean']):>8} [{fmt(pen['ci'][0])}, {fmt(pen['ci'][1])}]"
+                  f" {fmt(unp['mean']):>8} [{fmt(unp['ci'][0])}, {fmt(unp['ci'][1])}]"
+                  f" {fmt(r['control_frequency_hz']['mean']):>8} {fmt(r['queries_per_episode']['mean'], 1):>8}"
+                  f" {fmt(r['throttle_travel']['mean']):>8} {fmt(100 * r['parked_fraction']['mean'], 0):>6}%")
         print("TARC-i vs baselines (unpenalised reward; delta = TARC - baseline; TOST margin 5% of the baseline mean):")
         for name, c in st["comparisons"].items():
             u = c["unpenalized_reward"]
@@ -451,7 +400,7 @@ def _print(s: dict[str, Any]) -> None:
                       f" ({'equivalent' if u['equivalent'] else 'not shown equivalent'})")
         print("Settled control frequency (measured vs paper):")
         for m, f in st["settled_frequency"].items():
-            print(f"  {m:<8} {f['measured_hz']:.2f} Hz CI [{_fmt(f['ci'][0])}, {_fmt(f['ci'][1])}]  paper ~{f['paper_hz']:g} Hz"
+            print(f"  {m:<8} {f['measured_hz']:.2f} Hz CI [{fmt(f['ci'][0])}, {fmt(f['ci'][1])}]  paper ~{f['paper_hz']:g} Hz"
                   f"  (f_min {f['f_min_hz']:g} Hz)")
         if st["throttle_travel_ratio_vs_ppo30"]:
             print("Throttle travel relative to PPO-30Hz (paper, hardware: TARC 0.79):")
@@ -461,13 +410,13 @@ def _print(s: dict[str, Any]) -> None:
         for r in s["budget_study"]:
             print(f"  K {r['K']:.1f}: train ratio {r['train_ratio']:.3f} ({100 * r['train_rel_error']:.1f}% off,"
                   f" {'ok' if r['within_5pct'] else 'MISSED'}), eval ratio {r['eval_ratio']:.3f}, lambda {r['final_lambda']:.3f},"
-                  f" unpenalised {r['unpenalized_reward']:.1f} (train starts {_fmt(r['unpenalized_reward_train_starts'], 1)}),"
+                  f" unpenalised {r['unpenalized_reward']:.1f} (train starts {fmt(r['unpenalized_reward_train_starts'], 1)}),"
                   f" {r['control_frequency_hz']:.2f} Hz")
     if s["cost_sweep"]:
         print(f"\nSoft-constraint sensitivity, TARC-{COST_HOLD} seed 0:")
         for r in s["cost_sweep"]:
             print(f"  c {r['c']:<5g} unpenalised {r['unpenalized_reward']:.1f} (train starts "
-                  f"{_fmt(r['unpenalized_reward_train_starts'], 1)})  {r['control_frequency_hz']:.2f} Hz")
+                  f"{fmt(r['unpenalized_reward_train_starts'], 1)})  {r['control_frequency_hz']:.2f} Hz")
 
 
 def _plot_curves(recs: list[dict[str, Any]]) -> None:

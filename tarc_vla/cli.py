@@ -8,6 +8,7 @@
     tarc-vla train --task 57 --c 20 --base tiny --steps 200   # offline smoke run (random tiny pi0)
     tarc-vla eval --checkpoint outputs/tarc --episodes 10 --video    # newest checkpoint of a run
     tarc-vla pretrain --dataset demos57 --out base57 --steps 3000    # behaviour-clone a small pi0 (then --base base57)
+    tarc-vla base-eval --base base57 --episodes 10 --seeds 0,1,2     # its success with i.i.d. noise
 
 Every argument is checked before anything heavy (lerobot, pi0, LIBERO) is loaded; a bad value
 ends the command with one line naming it and what is allowed.
@@ -46,7 +47,7 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=__doc__.split("\n\n")[1],
     )
-    sub = p.add_subparsers(dest="command", required=True, metavar="{train,eval,setup,pretrain,demos}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{train,eval,setup,demos,pretrain,base-eval}")
 
     t = sub.add_parser("train", help="train a steering policy (SAC on the semi-Markov problem)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -108,19 +109,45 @@ def _parser() -> argparse.ArgumentParser:
     pt.add_argument("--decay-lr", type=float, default=3e-5, help="learning rate at the end of the cosine decay")
     pt.add_argument("--warmup-steps", type=int, default=100)
     pt.add_argument("--save-every", type=int, default=500, help="steps between checkpoints")
+    pt.add_argument("--keep-snapshots", action="store_true",
+                    help="also keep each checkpoint's model in OUT/snapshots/<step>/ (each loadable with --base) to pick a base by success")
     pt.add_argument("--seed", type=int, default=0)
     pt.add_argument("--resume", action="store_true", help="continue the run in --out from its training_state with its saved settings (--steps may extend it)")
     pt.add_argument("--threads", type=int, default=1,
                     help="torch CPU threads (the small model gains little from more; on a busy 2-core machine 2 threads ran 8x slower than 1)")
     pt.add_argument("--eval-episodes", type=int, default=0, help="after training, LIBERO episodes of the base with i.i.d. noise (0: none)")
     pt.add_argument("--eval-length", type=int, default=20, help="actions executed per pi0 chunk in that evaluation")
+    pt.add_argument("--eval-seeds", type=_seed_list, default=[0], help="noise seeds of that evaluation, e.g. 0,1,2")
     pt.add_argument("--suite", default="libero_90", help="suite of that evaluation")
     pt.add_argument("--task", type=int, default=57, help="task id of that evaluation")
     pt.add_argument("--no-progress", action="store_true", help="no progress bars")
 
+    be = sub.add_parser("base-eval", help="success rate of an unsteered pi0 base (i.i.d. noise) over several noise seeds",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    be.add_argument("--base", required=True, help="pi0 base: a lerobot folder (e.g. from `tarc-vla pretrain`), a Hub id, or tiny")
+    be.add_argument("--episodes", type=int, default=10, help="episodes per seed, from official init states 0..N-1")
+    be.add_argument("--seeds", type=_seed_list, default=[0, 1, 2], help="noise seeds (comma list); the seed is the unit of the CI")
+    be.add_argument("--length", type=int, default=20, help="actions executed per pi0 chunk (20 = DSRL's QF)")
+    be.add_argument("--envs", type=int, default=1, help="parallel envs (one pi0 pass serves all)")
+    be.add_argument("--suite", default="libero_90")
+    be.add_argument("--task", type=int, default=57)
+    be.add_argument("--device", default="auto")
+    be.add_argument("--out", default=None, help="JSON file for the result (default: <base>/base_eval.json for a folder)")
+    be.add_argument("--no-progress", action="store_true", help="no progress bars")
+
     from .demos import add_demos_parser  # scripted-expert LIBERO demos -> LeRobotDataset (tarc_vla.demos)
     add_demos_parser(sub)
     return p
+
+
+def _seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma list of integer seeds, e.g. 0,1,2") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError("give at least one seed, e.g. 0,1,2")
+    return seeds
 
 
 def _check(parser: argparse.ArgumentParser, fn, *args) -> None:
@@ -246,10 +273,11 @@ def _pretrain(args, parser) -> int:
     if not args.resume and (out / "pretrained_model").exists():
         parser.error(f"--out {out} already holds a pretrained_model; use --resume or a new folder")
     settings = dict(size=args.size, batch_size=args.batch_size, lr=args.lr, decay_lr=args.decay_lr,
-                    warmup_steps=args.warmup_steps, save_every=args.save_every, seed=args.seed)
+                    warmup_steps=args.warmup_steps, save_every=args.save_every, seed=args.seed,
+                    keep_snapshots=args.keep_snapshots)
     if args.resume:  # the run's own settings; --steps may extend it, --dataset is the one given
         saved = json.loads((out / "training_state" / "pretrain_config.json").read_text())
-        settings = {k: saved[k] for k in settings}
+        settings = {k: saved.get(k, settings[k]) for k in settings}
     try:
         cfg = PretrainConfig(dataset=args.dataset, out=str(out), steps=args.steps, **settings)
     except ValueError as exc:
@@ -258,7 +286,7 @@ def _pretrain(args, parser) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from .pretrain import Pretrainer, evaluate_base
+    from .pretrain import Pretrainer
 
     try:
         trainer = Pretrainer(cfg, resume=args.resume, progress=not args.no_progress)
@@ -269,15 +297,48 @@ def _pretrain(args, parser) -> int:
     summary = {"out": str(out), "steps": log["steps"], "episodes": log["episodes"], "frames": log["frames"],
                "parameters": log["parameters"], "loss": last.get("loss"), "steps_per_s": last.get("steps_per_s")}
     if args.eval_episodes:
-        from .backbone import Pi0Backbone
-
-        bb = Pi0Backbone.load(str(out))
-        ev = evaluate_base(bb, BaseEvalConfig(suite=args.suite, task=args.task, episodes=args.eval_episodes,
-                                              length=args.eval_length, seed=args.seed), progress=not args.no_progress)
-        (out / "base_eval.json").write_text(json.dumps(ev, indent=2))
+        ev = _run_base_eval(str(out), BaseEvalConfig(suite=args.suite, task=args.task, episodes=args.eval_episodes,
+                                                     length=args.eval_length), args.eval_seeds, "cpu",
+                            out / "base_eval.json", not args.no_progress)
         summary["base_success_rate"] = ev["success_rate"]
     print(json.dumps(summary))
     print(f"base policy: --base {out}")
+    return 0
+
+
+def _run_base_eval(base: str, cfg, seeds: list[int], device: str, out: Path | None, progress: bool) -> dict:
+    """Load ``base`` and measure its success over ``seeds`` (``tarc_vla.pretrain.evaluate_base_seeds``)."""
+    from .backbone import Pi0Backbone
+    from .pretrain import evaluate_base_seeds
+    from .trainer import resolve_device
+
+    bb = Pi0Backbone.load(base, device=resolve_device(device))
+    ev = evaluate_base_seeds(bb, cfg, seeds, progress=progress)
+    ev["base"] = base
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(ev, indent=2))
+    print(json.dumps({k: ev[k] for k in ("success_rate", "success_rate_ci", "per_seed", "episodes_per_seed", "length")}))
+    if out is not None:
+        print(f"wrote {out}")
+    return ev
+
+
+def _base_eval(args, parser) -> int:
+    from .pretrain import BaseEvalConfig
+
+    _check(parser, check_positive_int, "episodes", args.episodes)
+    _check(parser, check_positive_int, "envs", args.envs)
+    _check(parser, check_task, args.suite, args.task)
+    if not 1 <= args.length <= 50:
+        parser.error(f"--length {args.length} is outside [1, 50] (pi0's chunk size)")
+    base = Path(args.base).expanduser()
+    if args.out is not None:
+        out = Path(args.out).expanduser()
+    else:
+        out = base / "base_eval.json" if base.is_dir() else None
+    cfg = BaseEvalConfig(suite=args.suite, task=args.task, episodes=args.episodes, length=args.length, envs=args.envs)
+    _run_base_eval(args.base, cfg, args.seeds, args.device, out, not args.no_progress)
     return 0
 
 
@@ -295,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = {a.dest: a for a in parser._actions if isinstance(a, argparse._SubParsersAction)}["command"]  # noqa: SLF001
     subparser = sub.choices[args.command]
     try:
-        return {"train": _train, "eval": _eval, "setup": _setup, "pretrain": _pretrain,
+        return {"train": _train, "eval": _eval, "setup": _setup, "pretrain": _pretrain, "base-eval": _base_eval,
                 "demos": lambda a, _: a.func(a)}[args.command](args, subparser)
     except KeyboardInterrupt:
         raise SystemExit(f"tarc-vla {args.command}: interrupted (resume with --resume)") from None

@@ -34,7 +34,7 @@ import json
 import math
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +69,7 @@ class PretrainConfig:
     decay_lr: float = 3e-5  # end of the cosine decay
     warmup_steps: int = 100
     save_every: int = 500  # steps between checkpoints (the last step always saves)
+    keep_snapshots: bool = False  # also keep every checkpoint's pretrained_model in out/snapshots/<step>/
     log_every: int = 10  # steps between TensorBoard points
     seed: int = 0
     repo_id: str | None = None  # stored dataset repo id (default: read from the folder's name)
@@ -253,6 +254,10 @@ def save_checkpoint(out: Path, step: int, policy, pre, post, tok, optimizer, sch
     save_rng_state(state)
     (state / "training_step.json").write_text(json.dumps({"step": step, "sampler": sampler.bit_generator.state}))
     (state / "pretrain_config.json").write_text(json.dumps(asdict(cfg), indent=2))
+    if cfg.keep_snapshots:  # a loadable base per checkpoint (--base OUT/snapshots/<step>), to pick one by success
+        snap = out / "snapshots" / f"{step:06d}"
+        shutil.rmtree(snap, ignore_errors=True)
+        shutil.copytree(tmp / PRETRAINED_DIR, snap / PRETRAINED_DIR)
     for name in (PRETRAINED_DIR, STATE_DIR):
         shutil.rmtree(out / name, ignore_errors=True)
         (tmp / name).replace(out / name)
@@ -448,3 +453,17 @@ def evaluate_base(backbone, cfg: BaseEvalConfig, progress: bool = True) -> dict:
     succ = [e["success"] for e in episodes]
     return {"success_rate": float(np.mean(succ)), "episodes": len(episodes), "length": cfg.length,
             "noise": "iid N(0,1) [50, 32] per query", "seed": cfg.seed, "per_episode": episodes}
+
+
+def evaluate_base_seeds(backbone, cfg: BaseEvalConfig, seeds, progress: bool = True) -> dict:
+    """:func:`evaluate_base` once per noise seed on the same init states; the per-seed success rates,
+    their mean and bootstrap CI (the seed is the unit, as in the study)."""
+    from tarc_core.stats import bootstrap_ci
+
+    runs = [evaluate_base(backbone, replace(cfg, seed=int(s)), progress) for s in seeds]
+    rates = [r["success_rate"] for r in runs]
+    ci = bootstrap_ci(rates) if len(rates) >= 2 else (float("nan"), float("nan"))
+    return {"success_rate": float(np.mean(rates)), "success_rate_ci": [float(ci[0]), float(ci[1])],
+            "per_seed": {str(s): r["success_rate"] for s, r in zip(seeds, runs)}, "seeds": [int(s) for s in seeds],
+            "episodes_per_seed": cfg.episodes, "length": cfg.length, "first_init_state": cfg.first_init_state,
+            "noise": runs[0]["noise"], "runs": runs}

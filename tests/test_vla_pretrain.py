@@ -196,3 +196,45 @@ def test_cli_trains_saves_and_resumes_with_the_runs_settings(dataset, tmp_path, 
     saved = json.loads((out / "training_state" / "pretrain_config.json").read_text())
     assert saved["lr"] == 1e-3 and saved["steps"] == 3  # the run's own lr; --steps extended it
     assert json.loads((out / "pretrained_model" / "tarc_tiny.json").read_text())["pretrained"]["step"] == 3
+
+
+@pytest.mark.slow
+def test_snapshots_load_as_bases_and_base_eval_measures_each_seed(dataset, tmp_path, capsys):
+    """``--keep-snapshots`` keeps a loadable base per checkpoint; ``tarc-vla base-eval`` rolls one out on
+    LIBERO (i.i.d. noise) once per noise seed on the same init states and writes base_eval.json."""
+    out = tmp_path / "base"
+    assert main(["pretrain", "--dataset", str(dataset), "--out", str(out), "--size", "tiny", "--batch-size", "2",
+                 "--threads", "1", "--no-progress", "--steps", "2", "--save-every", "1", "--keep-snapshots"]) == 0
+    snaps = sorted(p.name for p in (out / "snapshots").iterdir())
+    assert snaps == ["000001", "000002"]
+    from safetensors.torch import load_file
+
+    w1 = load_file(str(out / "snapshots" / "000001" / "pretrained_model" / "model.safetensors"))
+    w2 = load_file(str(out / "snapshots" / "000002" / "pretrained_model" / "model.safetensors"))
+    last = load_file(str(out / "pretrained_model" / "model.safetensors"))
+    assert all(torch.equal(w2[k], last[k]) for k in last)  # the newest snapshot is the final model
+    assert any(not torch.equal(w1[k], w2[k]) for k in w1)  # an earlier one is its own step
+    capsys.readouterr()
+    base = out / "snapshots" / "000002"
+    assert main(["base-eval", "--base", str(base), "--episodes", "1", "--seeds", "0,1", "--length", "50",
+                 "--no-progress"]) == 0
+    ev = json.loads((base / "base_eval.json").read_text())
+    assert ev["seeds"] == [0, 1] and set(ev["per_seed"]) == {"0", "1"}
+    assert [r["episodes"] for r in ev["runs"]] == [1, 1]
+    assert all(r["per_episode"][0]["init_state"] == 0 for r in ev["runs"])  # same episode set, other noise
+    assert ev["success_rate"] == pytest.approx(np.mean(list(ev["per_seed"].values())))
+    assert _summary(capsys)["per_seed"] == ev["per_seed"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--seeds", "a,b"], "'a,b' is not a comma list of integer seeds"),
+    (["--length", "0"], "--length 0 is outside [1, 50]"),
+    (["--episodes", "0"], "--episodes must be a positive integer, got 0"),
+    (["--task", "999"], "999"),
+])
+def test_base_eval_bad_input_ends_with_one_line(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["base-eval", "--base", "tiny", *argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err

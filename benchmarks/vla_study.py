@@ -1,0 +1,468 @@
+"""The paper's VLA study (section 4, figure 5) on LIBERO task 57 with a pi0-class base trained here.
+
+    python -m benchmarks.vla_study run --base BASE --workers 2     # resumable, built up run by run
+    python -m benchmarks.vla_study aggregate                        # table, tests, figure 5
+
+``BASE`` is a lerobot pi0 folder: the public ``lerobot/pi0_libero_finetuned`` where the Hub is
+reachable, here the small pi0 behaviour-cloned by ``tarc-vla pretrain`` (its success with i.i.d.
+noise is read from ``BASE/base_eval.json``, written by ``tarc-vla base-eval``). Every run is one
+``tarc_vla.trainer.Trainer`` (the code path of ``tarc-vla train``), the four methods differ only in
+its mode:
+
+* ``DSRL QF=20``: plain DSRL, fixed chunk length 20, reward -1 per query (the paper's baseline);
+* ``DSRL QF=32``: the same at 32 (fewer queries by construction);
+* ``TARC c=20``: adaptive L in [5, 50], semi-Markov reward with query cost c = 20 (eq. 3);
+* ``TARC K=0.03``: adaptive L with a hard budget, lambda by dual ascent (eq. 4); K = 0.03 queries per
+  env step is 1/32, QF=32's rate.
+
+Each checkpoint is evaluated on the same 10 official init states (success, pi0 calls per episode,
+chunk length mean/std/min/max overall and within episodes). ``run`` walks the plan (seed 0 of every
+method first, then seed 1, ...), two runs at a time, one torch thread each; each finished run
+writes ``benchmarks/results/vla_runs/<run>.json`` and runs with a JSON are skipped, so a killed
+study resumes (an interrupted run continues from its newest checkpoint in ``--work``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from benchmarks.study import ci, claim, compare, fmt, release, spawn_workers, write_json
+
+RESULTS = Path(__file__).resolve().parent / "results"
+RUNS = RESULTS / "vla_runs"
+DEFAULT_WORK = "~/.cache/tarc/vla_study"
+DSRL_STEPS = 100_000  # DSRL's pi0/LIBERO training budget (env steps), the paper's setting
+BASELINE = "DSRL QF=20"
+METHODS: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("DSRL QF=20", "DSRL-QF20", dict(dsrl=True, qf=20)),
+    ("DSRL QF=32", "DSRL-QF32", dict(dsrl=True, qf=32)),
+    ("TARC c=20", "TARC-c20", dict(cost=20.0)),
+    ("TARC K=0.03", "TARC-K0.03", dict(budget=0.03)),
+)
+PAPER = {"pi0_call_reduction_vs_qf20": 0.38, "success_qf20": "0.96-1.0 (appendix, three tasks)"}
+
+
+@dataclass(frozen=True)
+class Run:
+    name: str     # file stem, e.g. "TARC-c20_s0"
+    method: str   # table row, e.g. "TARC c=20"
+    seed: int
+    mode: dict[str, Any]
+
+
+def plan(seeds: list[int]) -> list[Run]:
+    """Seed 0 of every method, then seed 1, ...: a study cut short still compares every method."""
+    return [Run(f"{stem}_s{s}", m, s, mode) for s in seeds for m, stem, mode in METHODS]
+
+
+def _done(run: Run, steps: int) -> bool:
+    p = RUNS / f"{run.name}.json"
+    return p.exists() and json.loads(p.read_text())["config"]["steps"] >= steps
+
+
+# --- running ------------------------------------------------------------------------------------------
+
+def train_config(run: Run, args, work: Path):
+    from tarc_core.sac import SACConfig
+    from tarc_vla.trainer import TrainConfig
+
+    sac = SACConfig(utd=args.utd, batch_size=args.batch_size, warmup=args.warmup)
+    return TrainConfig(task=args.task, base=args.base, steps=args.steps, eval_every=args.eval_every,
+                       eval_episodes=args.eval_episodes, encoder=args.encoder, seed=run.seed,
+                       out=str(work / run.name), device="cpu", sac=sac, **run.mode)
+
+
+def _slim(ev: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint's evaluation without machine paths and videos."""
+    return {k: v for k, v in ev.items() if k not in ("checkpoint", "videos")}
+
+
+def base_info(base: str) -> dict[str, Any]:
+    """What identifies the base in a run record: its folder name, training step and measured success."""
+    path = Path(base).expanduser()
+    info: dict[str, Any] = {"name": path.name if path.is_dir() else base}
+    meta = next((m for m in (path / "pretrained_model" / "tarc_tiny.json", path / "tarc_tiny.json") if m.is_file()), None)
+    if meta is not None:  # written by `tarc-vla pretrain`: size and optimiser step (not the dataset's local path)
+        pre = json.loads(meta.read_text()).get("pretrained", {})
+        info.update({k: pre[k] for k in ("size", "step") if k in pre})
+    ev = path / "base_eval.json"
+    if ev.is_file():
+        e = json.loads(ev.read_text())
+        info.update({"success_rate_iid_noise": e["success_rate"], "success_rate_ci": e["success_rate_ci"],
+                     "per_seed": e["per_seed"], "length": e["length"], "episodes_per_seed": e["episodes_per_seed"]})
+    return info
+
+
+def run_one(run: Run, args, work: Path) -> dict[str, Any]:
+    """Train (or resume) one run; write ``RUNS/<name>.json`` with every checkpoint's evaluation."""
+    from tarc_vla.checkpoint import latest_checkpoint
+    from tarc_vla.trainer import Trainer
+
+    cfg = train_config(run, args, work)
+    out = Path(cfg.out)
+    wall_file = out / "study_wall_time.json"  # training wall-clock summed over the sessions of a resumed run
+    before = json.loads(wall_file.read_text())["wall_time_s"] if wall_file.is_file() else 0.0
+    t0 = time.time()
+    trainer = Trainer(cfg, resume=latest_checkpoint(out) is not None)
+    try:
+        history = trainer.train()
+    finally:
+        trainer.close()
+    wall = before + time.time() - t0
+    write_json(wall_file, {"wall_time_s": wall})
+    record = {
+        "name": run.name, "method": run.method, "seed": run.seed, "config": {**cfg.to_dict(), "out": None},
+        "base": base_info(args.base),
+        "train": {"env_steps": trainer.env_steps, "decisions": trainer.decisions, "episodes": trainer.episodes,
+                  "final_cost": trainer.cost, "wall_time_s": wall},
+        "checkpoints": [_slim(h) for h in history],
+        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    record["config"]["base"] = record["base"]["name"]
+    write_json(RUNS / f"{run.name}.json", record)
+    return record
+
+
+def worker(args) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    work = Path(args.work).expanduser()
+    only = set(args.only.split(",")) if args.only else None
+    for run in plan(args.seeds):
+        if only and run.name.rsplit("_s", 1)[0] not in only:
+            continue
+        if _done(run, args.steps) or not claim(work, run.name):
+            continue
+        try:
+            if _done(run, args.steps):
+                continue
+            t = time.time()
+            try:
+                rec = run_one(run, args, work)
+            except Exception:  # one failed run must not stop the study; it is retried on the next `run`
+                import traceback
+
+                print(f"[{time.strftime('%H:%M:%S')}] {run.name} FAILED:\n{traceback.format_exc()}", flush=True)
+                continue
+            last = rec["checkpoints"][-1]
+            print(f"[{time.strftime('%H:%M:%S')}] {run.name}: {time.time() - t:.0f}s, success {last['success_rate']:.2f}, "
+                  f"pi0 calls/episode {last['pi0_calls_per_episode']:.1f}, L {last['chunk_length']['mean']:.1f}", flush=True)
+        finally:
+            release(work, run.name)
+
+
+def _run_argv(args) -> list[str]:
+    argv = ["--base", args.base, "--steps", str(args.steps), "--eval-every", str(args.eval_every),
+            "--eval-episodes", str(args.eval_episodes), "--utd", str(args.utd), "--batch-size", str(args.batch_size),
+            "--warmup", str(args.warmup), "--encoder", args.encoder, "--task", str(args.task),
+            "--seeds", ",".join(map(str, args.seeds)), "--work", args.work]
+    return argv + (["--only", args.only] if args.only else [])
+
+
+def run_all(args) -> None:
+    if args.workers == 1:
+        worker(args)
+    else:
+        spawn_workers("benchmarks.vla_study", _run_argv(args), args.workers, "vla_study")
+
+
+# --- aggregation --------------------------------------------------------------------------------------
+
+def _load() -> list[dict[str, Any]]:
+    return [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
+
+
+def episode_metrics(ev: dict[str, Any]) -> dict[str, float]:
+    """One checkpoint's numbers: success, pi0 calls per episode, queries per 100 env steps, chunk length
+    over all decisions and its spread within episodes (mean of the per-episode std and range)."""
+    import numpy as np
+
+    eps = ev["per_episode"]
+    within_std = [float(np.std(e["chunk_lengths"])) for e in eps if e["chunk_lengths"]]
+    within_range = [float(np.ptp(e["chunk_lengths"])) for e in eps if e["chunk_lengths"]]
+    steps = sum(e["env_steps"] for e in eps)
+    return {"success_rate": ev["success_rate"], "pi0_calls_per_episode": ev["pi0_calls_per_episode"],
+            "queries_per_100_steps": 100.0 * sum(e["pi0_calls"] for e in eps) / max(steps, 1),
+            "chunk_length_mean": ev["chunk_length"]["mean"], "chunk_length_std": ev["chunk_length"]["std"],
+            "chunk_length_min": ev["chunk_length"]["min"], "chunk_length_max": ev["chunk_length"]["max"],
+            "chunk_length_within_episode_std": float(np.mean(within_std)) if within_std else 0.0,
+            "chunk_length_within_episode_range": float(np.mean(within_range)) if within_range else 0.0,
+            "episode_length": ev["episode_length"]["mean"]}
+
+
+METRICS = ("success_rate", "pi0_calls_per_episode", "queries_per_100_steps", "chunk_length_mean",
+           "chunk_length_std", "chunk_length_min", "chunk_length_max", "chunk_length_within_episode_std",
+           "chunk_length_within_episode_range", "episode_length")
+
+
+def aggregate(args) -> dict[str, Any]:
+    import numpy as np
+
+    recs = _load()
+    if not recs:
+        raise SystemExit(f"vla_study: no run results in {RUNS}; run `python -m benchmarks.vla_study run --base BASE` first")
+    methods = [m for m, _, _ in METHODS if any(r["method"] == m for r in recs)]
+    final = {m: [episode_metrics(r["checkpoints"][-1]) for r in recs if r["method"] == m] for m in methods}
+    table = {m: {k: {"mean": float(np.mean([x[k] for x in final[m]])), "ci": list(ci([x[k] for x in final[m]])),
+                     "seeds": [x[k] for x in final[m]]} for k in METRICS} for m in methods}
+    comparisons: dict[str, Any] = {}
+    if BASELINE in table:
+        b = table[BASELINE]
+        for m in methods:
+            if m == BASELINE:
+                continue
+            t = table[m]
+            calls = b["pi0_calls_per_episode"]["mean"]
+            rate = b["queries_per_100_steps"]["mean"]
+            comparisons[f"{m} vs {BASELINE}"] = {
+                "success_rate": compare(t["success_rate"]["seeds"], b["success_rate"]["seeds"]),
+                "pi0_calls_per_episode": compare(t["pi0_calls_per_episode"]["seeds"], b["pi0_calls_per_episode"]["seeds"]),
+                "pi0_call_reduction": 1.0 - t["pi0_calls_per_episode"]["mean"] / calls if calls > 0 else math.nan,
+                "query_rate_reduction": 1.0 - t["queries_per_100_steps"]["mean"] / rate if rate > 0 else math.nan,
+            }
+    if "DSRL QF=32" in table:
+        for m in methods:
+            if m.startswith("TARC"):
+                comparisons[f"{m} vs DSRL QF=32"] = {
+                    "success_rate": compare(table[m]["success_rate"]["seeds"], table["DSRL QF=32"]["success_rate"]["seeds"]),
+                    "pi0_calls_per_episode": compare(table[m]["pi0_calls_per_episode"]["seeds"],
+                                                     table["DSRL QF=32"]["pi0_calls_per_episode"]["seeds"])}
+    steps = sorted({r["config"]["steps"] for r in recs})
+    wall = [r["train"]["wall_time_s"] for r in recs]
+    bases = sorted({json.dumps(r["base"], sort_keys=True) for r in recs})
+    summary = {
+        "methods": methods, "table": table, "comparisons": comparisons, "runs": len(recs),
+        "seeds": {m: sorted(r["seed"] for r in recs if r["method"] == m) for m in methods},
+        "steps_per_run": steps, "dsrl_steps": DSRL_STEPS,
+        "budget_note": (f"{', '.join(f'{s:,}' for s in steps)} env steps per run = {steps[0] / DSRL_STEPS:.0%} of DSRL's "
+                        f"~{DSRL_STEPS:,}; training wall-clock {np.min(wall) / 60:.0f}-{np.max(wall) / 60:.0f} min per run "
+                        f"on one CPU thread (two runs in parallel on the shared 2-core machine)"),
+        "base": [json.loads(b) for b in bases],
+        "settings": {k: recs[0]["config"][k] for k in ("eval_every", "eval_episodes", "encoder", "noise", "l_min", "l_max")}
+                    | {"sac": recs[0]["config"]["sac"]},
+        "paper": PAPER,
+    }
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    write_json(RESULTS / "vla_summary.json", summary)
+    _plot_figure5(recs, methods, summary)
+    _plot_chunk_lengths(recs)
+    _write_note(summary)
+    print((RESULTS / "vla_study.md").read_text())
+    return summary
+
+
+def _curves(recs: list[dict[str, Any]], method: str) -> tuple[list[float], list[list[float]]]:
+    """Env steps (mean over seeds per checkpoint index) and the per-seed success rates."""
+    runs = [r for r in recs if r["method"] == method]
+    n = min(len(r["checkpoints"]) for r in runs)
+    steps = [float(sum(r["checkpoints"][i]["env_steps"] for r in runs) / len(runs)) for i in range(n)]
+    return steps, [[r["checkpoints"][i]["success_rate"] for r in runs] for i in range(n)]
+
+
+def _plot_figure5(recs: list[dict[str, Any]], methods: list[str], s: dict[str, Any]) -> None:
+    """Paper figure 5: (a) success over training, (b) success against pi0 calls per episode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.6))
+    colors = dict(zip([m for m, _, _ in METHODS], ("tab:blue", "tab:cyan", "tab:red", "tab:orange")))
+    for m in methods:
+        steps, per = _curves(recs, m)
+        mean = [float(np.mean(v)) for v in per]
+        lo_hi = [ci(v) for v in per]
+        a.plot(steps, mean, "-o", color=colors[m], label=f"{m} ({len(per[0])} seeds)", ms=4)
+        if len(per[0]) >= 2:
+            a.fill_between(steps, [x[0] for x in lo_hi], [x[1] for x in lo_hi], color=colors[m], alpha=0.15)
+        t = s["table"][m]
+        b.scatter(t["pi0_calls_per_episode"]["seeds"], t["success_rate"]["seeds"], color=colors[m], alpha=0.35, s=18)
+        xe = np.abs(np.array(t["pi0_calls_per_episode"]["ci"]) - t["pi0_calls_per_episode"]["mean"])[:, None]
+        ye = np.abs(np.array(t["success_rate"]["ci"]) - t["success_rate"]["mean"])[:, None]
+        b.errorbar(t["pi0_calls_per_episode"]["mean"], t["success_rate"]["mean"],
+                   xerr=None if np.isnan(xe).any() else xe, yerr=None if np.isnan(ye).any() else ye,
+                   fmt="o", color=colors[m], ms=8, capsize=3, label=m)
+    base = [x.get("success_rate_iid_noise") for x in s["base"] if x.get("success_rate_iid_noise") is not None]
+    for ax in (a, b):
+        if base:
+            ax.axhline(base[0], color="gray", ls="--", lw=1, label="base, i.i.d. noise, L = 20")
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel("success rate (10 rollouts)")
+        ax.grid(alpha=0.3)
+    a.set_xlabel("env steps")
+    a.set_title("(a) success over training (mean, 95% bootstrap CI over seeds)")
+    b.set_xlabel("pi0 calls per episode (final checkpoint)")
+    b.set_title("(b) success vs base-policy queries")
+    a.legend(fontsize=8)
+    b.legend(fontsize=8)
+    fig.suptitle(f"LIBERO libero_90 task 57, small pi0 base; {s['budget_note'].split(';')[0]}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "vla_fig5.png", dpi=110)
+    plt.close(fig)
+
+
+def _plot_chunk_lengths(recs: list[dict[str, Any]]) -> None:
+    """How L adapts within an episode: chunk length against the episode step at which it was chosen
+    (final checkpoints of the TARC runs), and the distribution of L per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    tarc = [r for r in recs if r["method"].startswith("TARC")]
+    if not tarc:
+        return
+    methods = sorted({r["method"] for r in tarc})
+    fig, axes = plt.subplots(1, len(methods) + 1, figsize=(5 * (len(methods) + 1), 4))
+    for ax, m in zip(axes, methods):
+        for r in (r for r in tarc if r["method"] == m):
+            for e in r["checkpoints"][-1]["per_episode"]:
+                t = np.concatenate([[0], np.cumsum(e["chunk_lengths"])[:-1]])
+                ax.plot(t, e["chunk_lengths"], "-", color="tab:green" if e["success"] else "tab:gray", alpha=0.35, lw=1)
+        ax.set_xlabel("episode step at the decision")
+        ax.set_ylabel("chunk length L")
+        ax.set_title(f"{m}: L within episodes (green: success)")
+        ax.grid(alpha=0.3)
+    ax = axes[-1]
+    for m in methods:
+        ls = [L for r in tarc if r["method"] == m for e in r["checkpoints"][-1]["per_episode"] for L in e["chunk_lengths"]]
+        ax.hist(ls, bins=np.arange(4.5, 51.5, 1.0), alpha=0.5, label=m)
+    ax.set_xlabel("chunk length L")
+    ax.set_ylabel("decisions")
+    ax.set_title("distribution of L (final checkpoints)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "vla_chunk_length.png", dpi=110)
+    plt.close(fig)
+
+
+def _cell(t: dict[str, Any], k: str, d: int = 2) -> str:
+    return f"{fmt(t[k]['mean'], d)} [{fmt(t[k]['ci'][0], d)}, {fmt(t[k]['ci'][1], d)}]"
+
+
+def _fewer(reduction: float) -> str:
+    return f"{100 * reduction:.0f}% fewer" if reduction >= 0 else f"{-100 * reduction:.0f}% more"
+
+
+def _reading(s: dict[str, Any]) -> list[str]:
+    """The study's questions answered from the measured numbers."""
+    from math import comb
+
+    n = min((len(t["success_rate"]["seeds"]) for t in s["table"].values()), default=0)
+    lines = [f"With {n} seeds per method the exact permutation test cannot go below p = {2 / comb(2 * n, n):.3f} "
+             "(two-sided), and TOST needs a spread well inside the margin; both are reported as measured."] if n >= 2 else []
+    for name, c in s["comparisons"].items():
+        su = c["success_rate"]
+        if "delta" not in su:
+            lines.append(f"- **{name}**: fewer than 2 seeds on one side, no test yet.")
+            continue
+        eq = "equivalent within the 5% margin (TOST p < 0.05)" if su["equivalent"] else "not shown equivalent within the 5% margin"
+        diff = "a significant difference" if su["permutation_p"] < 0.05 else "no significant difference"
+        red = ""
+        if "pi0_call_reduction" in c:
+            red = (f"; pi0 calls per episode: {_fewer(c['pi0_call_reduction'])} (queries per env step: "
+                   f"{_fewer(c['query_rate_reduction'])}; paper, TARC vs QF=20: 38% fewer calls)")
+        lines.append(f"- **{name}**, success: delta {su['delta']:+.2f} (bootstrap CI {su['delta_ci'][0]:+.2f} to "
+                     f"{su['delta_ci'][1]:+.2f}), permutation p = {su['permutation_p']:.3f} ({diff}), TOST p = "
+                     f"{su['tost_p']:.3f} (margin {su['tost_margin']:.3f}): {eq}{red}.")
+    for m in s["methods"]:
+        if m.startswith("TARC"):
+            t = s["table"][m]
+            lines.append(f"- **{m}, L within episodes**: mean {t['chunk_length_mean']['mean']:.1f}, std within an episode "
+                         f"{t['chunk_length_within_episode_std']['mean']:.1f}, range within an episode "
+                         f"{t['chunk_length_within_episode_range']['mean']:.1f} (min {t['chunk_length_min']['mean']:.0f}, "
+                         f"max {t['chunk_length_max']['mean']:.0f}; see vla_chunk_length.png).")
+    return lines
+
+
+def _write_note(s: dict[str, Any]) -> None:
+    out = ["# VLA study: TARC vs fixed-frequency DSRL on LIBERO task 57 (CPU, small pi0 base)", "",
+           "Generated by `python -m benchmarks.vla_study aggregate` from `benchmarks/results/vla_runs/*.json`.", "",
+           f"**Budget.** {s['budget_note']}.", ""]
+    for b in s["base"]:
+        if "success_rate_iid_noise" in b:
+            out.append(f"**Base.** `{b['name']}`: success {b['success_rate_iid_noise']:.2f} (CI {fmt(b['success_rate_ci'][0])}-"
+                       f"{fmt(b['success_rate_ci'][1])}) with i.i.d. noise and L = {b['length']} "
+                       f"({b['episodes_per_seed']} episodes x {len(b['per_seed'])} seeds).")
+    st = s["settings"]
+    out += ["", f"**Settings.** {st['eval_episodes']} evaluation rollouts per checkpoint every {st['eval_every']:,} env steps "
+            f"(official init states 0-{st['eval_episodes'] - 1}); steering observation `{st['encoder']}`, noise `{st['noise']}`, "
+            f"L in [{st['l_min']}, {st['l_max']}]; SAC UTD {st['sac']['utd']}, batch {st['sac']['batch_size']}, "
+            f"warm-up {st['sac']['warmup']} decisions, gamma {st['sac']['gamma']}.", "",
+            "## Final checkpoints", "",
+            "| method | seeds | success | pi0 calls / episode | queries / 100 steps | L mean | L std within episode | L min-max | episode length |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for m in s["methods"]:
+        t = s["table"][m]
+        out.append(f"| {m} | {len(t['success_rate']['seeds'])} | {_cell(t, 'success_rate')} | {_cell(t, 'pi0_calls_per_episode', 1)} | "
+                   f"{_cell(t, 'queries_per_100_steps')} | {_cell(t, 'chunk_length_mean', 1)} | "
+                   f"{_cell(t, 'chunk_length_within_episode_std', 1)} | {t['chunk_length_min']['mean']:.0f}-"
+                   f"{t['chunk_length_max']['mean']:.0f} | {_cell(t, 'episode_length', 0)} |")
+    out += ["", "Mean [95% bootstrap CI over seeds]; per-seed values in `vla_summary.json`.", "",
+            "## Against the paper", ""] + _reading(s) + [
+            "", "Plots: `vla_fig5.png` (figure 5: success over training; success against pi0 calls per episode), "
+            "`vla_chunk_length.png` (L within episodes, distribution of L).", ""]
+    (RESULTS / "vla_study.md").write_text("\n".join(out))
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma list of seeds, e.g. 0,1,2") from None
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.vla_study", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    for name in ("run", "worker"):
+        r = sub.add_parser(name, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        r.add_argument("--base", required=True, help="pi0 base folder (e.g. from `tarc-vla pretrain`) or Hub id")
+        r.add_argument("--steps", type=int, default=12_000, help=f"env steps per run (DSRL: ~{DSRL_STEPS:,})")
+        r.add_argument("--eval-every", type=int, default=3_000, help="env steps between evaluated checkpoints")
+        r.add_argument("--eval-episodes", type=int, default=10, help="rollouts per checkpoint (paper: 10)")
+        r.add_argument("--utd", type=int, default=20, help="SAC gradient steps per decision (DSRL: 20)")
+        r.add_argument("--batch-size", type=int, default=256, help="SAC batch (DSRL: 256)")
+        r.add_argument("--warmup", type=int, default=40, help="random decisions before updates (DSRL: 500, sized for the budget)")
+        r.add_argument("--encoder", default="prefix", choices=["prefix", "cnn"],
+                       help="steering observation: pi0's prefix features + MLP (the paper's lightweight MLP) or the 64x64 CNN")
+        r.add_argument("--task", type=int, default=57)
+        r.add_argument("--seeds", type=_seeds, default=[0, 1, 2], help="training seeds (comma list)")
+        r.add_argument("--only", default=None, help="comma list of run stems, e.g. TARC-c20,DSRL-QF20")
+        r.add_argument("--work", default=DEFAULT_WORK, help="run folders with checkpoints (not committed)")
+        if name == "run":
+            r.add_argument("--workers", type=int, default=2)
+    sub.add_parser("aggregate")
+    args = p.parse_args(argv)
+    if args.cmd in ("run", "worker"):
+        for k in ("steps", "eval_every", "eval_episodes", "utd", "batch_size", "warmup"):
+            if getattr(args, k) < 1:
+                p.error(f"--{k.replace('_', '-')} must be >= 1, got {getattr(args, k)}")
+        if not args.seeds:
+            p.error("--seeds needs at least one seed")
+        stems = {stem for _, stem, _ in METHODS}
+        bad = [x for x in (args.only.split(",") if args.only else []) if x not in stems]
+        if bad:
+            p.error(f"--only {','.join(bad)} is unknown; allowed: {', '.join(sorted(stems))}")
+        if not Path(args.base).expanduser().is_dir() and args.base.startswith((".", "/", "~")):
+            p.error(f"--base folder {args.base} does not exist")
+    if args.cmd == "run":
+        run_all(args)
+        aggregate(args)
+    elif args.cmd == "worker":
+        worker(args)
+    else:
+        aggregate(args)
+
+
+if __name__ == "__main__":
+    main()

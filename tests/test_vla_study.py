@@ -1,0 +1,129 @@
+"""``benchmarks.vla_study``: the plan, the per-run records and the aggregation into figure 5 and tests.
+
+The aggregation is checked on run records generated here with known numbers (so every statistic has
+an expected value); one real run (tiny pi0, a few env steps) goes through the worker end to end.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import vla_study
+from tarc_vla.evaluation import summary_stats
+
+
+def _episode(success: bool, lengths: list[int]) -> dict:
+    steps = sum(lengths) if success else 400
+    return {"success": success, "env_steps": steps, "pi0_calls": len(lengths), "chunk_lengths": lengths,
+            "init_state": 0, **{f"chunk_length_{k}": v for k, v in summary_stats(lengths).items()}}
+
+
+def _evaluation(env_steps: int, episodes: list[dict]) -> dict:
+    lengths = [L for e in episodes for L in e["chunk_lengths"]]
+    return {"env_steps": env_steps, "episodes": len(episodes),
+            "success_rate": float(np.mean([e["success"] for e in episodes])),
+            "pi0_calls_per_episode": float(np.mean([e["pi0_calls"] for e in episodes])),
+            "chunk_length": summary_stats(lengths), "episode_length": summary_stats([e["env_steps"] for e in episodes]),
+            "per_episode": episodes, "checkpoint": "/somewhere/on/this/machine"}
+
+
+def _record(method: str, seed: int, successes: list[int], lengths: list[int]) -> dict:
+    """Two checkpoints; the final one has ``successes[i]`` successes out of 10 episodes with ``lengths``."""
+    cps = []
+    for i, n in enumerate(successes):
+        eps = [_episode(j < n, lengths) for j in range(10)]
+        cps.append(_evaluation(1000 * (i + 1), eps))
+    return {"name": f"{method}_s{seed}", "method": method, "seed": seed,
+            "config": {"steps": 2000, "eval_every": 1000, "eval_episodes": 10, "encoder": "prefix", "noise": "tiled",
+                       "l_min": 5, "l_max": 50, "sac": {"utd": 20, "batch_size": 256, "warmup": 40, "gamma": 0.999}},
+            "base": {"name": "base57", "success_rate_iid_noise": 0.3, "success_rate_ci": [0.2, 0.4],
+                     "per_seed": {"0": 0.3}, "length": 20, "episodes_per_seed": 10},
+            "train": {"wall_time_s": 60.0 * (seed + 1)}, "checkpoints": cps}
+
+
+@pytest.fixture
+def results(tmp_path, monkeypatch):
+    monkeypatch.setattr(vla_study, "RESULTS", tmp_path)
+    monkeypatch.setattr(vla_study, "RUNS", tmp_path / "vla_runs")
+    return tmp_path
+
+
+def test_plan_starts_every_method_before_the_next_seed():
+    runs = vla_study.plan([0, 1, 2])
+    assert [r.method for r in runs[:4]] == [m for m, _, _ in vla_study.METHODS]
+    assert {r.seed for r in runs[:4]} == {0} and len({r.name for r in runs}) == 12
+    modes = {r.method: r.mode for r in runs}
+    assert modes["DSRL QF=20"] == {"dsrl": True, "qf": 20} and modes["TARC K=0.03"] == {"budget": 0.03}
+
+
+def test_episode_metrics_measure_spread_within_episodes():
+    ev = _evaluation(100, [_episode(True, [10, 20, 30]), _episode(False, [40, 40])])
+    m = vla_study.episode_metrics(ev)
+    assert m["chunk_length_within_episode_std"] == pytest.approx((np.std([10, 20, 30]) + 0.0) / 2)
+    assert m["chunk_length_within_episode_range"] == pytest.approx(10.0)
+    assert m["queries_per_100_steps"] == pytest.approx(100 * 5 / (60 + 400))
+    assert m["success_rate"] == 0.5 and m["pi0_calls_per_episode"] == 2.5
+
+
+def test_aggregate_builds_table_tests_and_figures(results):
+    for s, (a, b, c) in enumerate([(6, 7, 3), (5, 6, 4), (7, 7, 2)]):
+        for method, n, lengths in (("DSRL QF=20", a, [20] * 6), ("TARC c=20", b, [10, 30, 40]),
+                                   ("DSRL QF=32", c, [32] * 4)):
+            rec = _record(method, s, [n // 2, n], lengths)
+            vla_study.write_json(vla_study.RUNS / f"{rec['name']}.json", rec)
+    s = vla_study.aggregate(None)
+    t = s["table"]
+    assert t["DSRL QF=20"]["success_rate"]["seeds"] == [0.6, 0.5, 0.7]
+    assert t["TARC c=20"]["success_rate"]["mean"] == pytest.approx(2 / 3)
+    assert t["TARC c=20"]["chunk_length_min"]["mean"] == 10 and t["TARC c=20"]["chunk_length_max"]["mean"] == 40
+    c = s["comparisons"]["TARC c=20 vs DSRL QF=20"]
+    assert c["pi0_call_reduction"] == pytest.approx(1 - 3 / 6)  # 3 calls vs 6 per episode
+    assert c["success_rate"]["delta"] == pytest.approx(2 / 3 - 0.6)
+    assert c["success_rate"]["tost_margin"] == pytest.approx(0.05 * 0.6)  # 5% of the baseline mean
+    assert "TARC c=20 vs DSRL QF=32" in s["comparisons"]
+    assert s["budget_note"].startswith("2,000 env steps per run = 2% of DSRL's")
+    for f in ("vla_summary.json", "vla_study.md", "vla_fig5.png", "vla_chunk_length.png"):
+        assert (results / f).stat().st_size > 0, f
+    md = (results / "vla_study.md").read_text()
+    assert "| TARC c=20 | 3 | 0.67" in md and "pi0 calls per episode: 50% fewer" in md and "p = 0.100" in md
+    assert "/somewhere/on/this/machine" not in (results / "vla_summary.json").read_text()
+
+
+def test_aggregate_without_runs_says_what_to_do(results):
+    with pytest.raises(SystemExit, match="no run results"):
+        vla_study.aggregate(None)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--only", "TARC-c30"], "--only TARC-c30 is unknown"),
+    (["--steps", "0"], "--steps must be >= 1, got 0"),
+    (["--base", "/nonexistent/base"], "--base folder /nonexistent/base does not exist"),
+])
+def test_bad_input_ends_with_one_line(argv, message, capsys):
+    args = ["run", "--base", "tiny", *argv] if "--base" not in argv else ["run", *argv]
+    with pytest.raises(SystemExit) as exc:
+        vla_study.main(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert message in err, err
+
+
+@pytest.mark.slow
+def test_worker_trains_one_run_records_it_and_skips_it_next_time(results, tmp_path):
+    work = tmp_path / "work"
+    argv = ["worker", "--base", "tiny", "--steps", "30", "--eval-every", "30", "--eval-episodes", "1", "--utd", "1",
+            "--batch-size", "4", "--warmup", "1", "--only", "TARC-c20", "--seeds", "0", "--work", str(work)]
+    vla_study.main(argv)
+    path = vla_study.RUNS / "TARC-c20_s0.json"
+    text = path.read_text()
+    rec = json.loads(text)
+    assert rec["method"] == "TARC c=20" and rec["config"]["cost"] == 20.0 and rec["config"]["encoder"] == "prefix"
+    assert rec["train"]["env_steps"] >= 30 and len(rec["checkpoints"]) == 1
+    ev = rec["checkpoints"][0]
+    assert ev["episodes"] == 1 and 5 <= ev["chunk_length"]["min"] <= ev["chunk_length"]["max"] <= 50
+    assert str(tmp_path) not in text  # no path of this machine in a committed record
+    mtime = path.stat().st_mtime_ns
+    vla_study.main(argv)  # done: skipped
+    assert path.stat().st_mtime_ns == mtime
+    assert not list((work / "locks").iterdir())
