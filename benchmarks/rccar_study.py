@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import ci, claim, compare, fmt, release, spawn_workers, write_json
+from benchmarks.study import ci, claim, compare, dispatch, fmt, release, spawn_workers, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "rccar_runs"
@@ -507,13 +507,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.cmd in ("run", "worker") and (args.steps < 1 or args.envs < 1):
         p.error(f"--steps and --envs must be >= 1, got {args.steps} and {args.envs}")
-    if args.cmd == "run":
-        run_all(args)
-        aggregate(args)
-    elif args.cmd == "worker":
-        worker(args)
-    else:
-        aggregate(args)
+    dispatch(args, run_all, worker, aggregate)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["claim", "release", "write_json", "spawn_workers", "ci", "compare", "fmt"]
+__all__ = ["claim", "release", "write_json", "spawn_workers", "dispatch", "ci", "compare", "fmt"]
 
 
 def claim(work: Path, name: str) -> bool:
@@ -64,6 +64,17 @@ def spawn_workers(module: str, argv: list[str], workers: int, name: str) -> None
     codes = [p.wait() for p in procs]
     if any(codes):
         raise SystemExit(f"{name}: a worker failed (exit codes {codes})")
+
+
+def dispatch(args, run_all, worker, aggregate) -> None:
+    """``run``: all workers, then the aggregation; ``worker``: one worker; ``aggregate``: tables and plots."""
+    if args.cmd == "run":
+        run_all(args)
+        aggregate(args)
+    elif args.cmd == "worker":
+        worker(args)
+    else:
+        aggregate(args)
 
 
 def ci(vals: list[float]) -> tuple[float, float]:

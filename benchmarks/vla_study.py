@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import ci, claim, compare, fmt, release, spawn_workers, write_json
+from benchmarks.study import ci, claim, compare, dispatch, fmt, release, spawn_workers, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "vla_runs"
@@ -455,13 +455,7 @@ def main(argv: list[str] | None = None) -> None:
             p.error(f"--only {','.join(bad)} is unknown; allowed: {', '.join(sorted(stems))}")
         if not Path(args.base).expanduser().is_dir() and args.base.startswith((".", "/", "~")):
             p.error(f"--base folder {args.base} does not exist")
-    if args.cmd == "run":
-        run_all(args)
-        aggregate(args)
-    elif args.cmd == "worker":
-        worker(args)
-    else:
-        aggregate(args)
+    dispatch(args, run_all, worker, aggregate)
 
 
 if __name__ == "__main__":
