@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import ci, claim, compare, dispatch, fmt, release, spawn_workers, write_json
+from benchmarks.study import ci, compare, dispatch, fmt, spawn_workers, work_through, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "rccar_runs"
@@ -128,33 +128,17 @@ def eval_train_starts(run_dir: Path, episodes: int) -> dict[str, Any]:
 
 
 def worker(args) -> None:
-    import torch
-
-    torch.set_num_threads(1)
     work = Path(args.work).expanduser()
     only = set(args.only.split(",")) if args.only else None
-    for run in plan():
-        if only and run.group not in only:
-            continue
-        if _done(run, args.steps) or not claim(work, run.name):
-            continue
-        try:
-            if _done(run, args.steps):
-                continue
-            t = time.time()
-            try:
-                rec = run_one(run, args.steps, args.envs, work, args.eval_episodes, plot=not args.no_plot)
-            except Exception:  # one failed run must not stop the study; it is retried on the next `run`
-                import traceback
+    runs = [r for r in plan() if not only or r.group in only]
 
-                print(f"[{time.strftime('%H:%M:%S')}] {run.name} FAILED:\n{traceback.format_exc()}", flush=True)
-                continue
-            ev = rec["eval"]
-            print(f"[{time.strftime('%H:%M:%S')}] {run.name}: {time.time() - t:.0f}s, unpenalised "
-                  f"{ev['unpenalized_reward']:.1f}, {ev['control_frequency_hz']:.2f} Hz, parked "
-                  f"{100 * ev['parked_fraction']:.0f}%", flush=True)
-        finally:
-            release(work, run.name)
+    def describe(rec: dict[str, Any]) -> str:
+        ev = rec["eval"]
+        return (f"unpenalised {ev['unpenalized_reward']:.1f}, {ev['control_frequency_hz']:.2f} Hz, "
+                f"parked {100 * ev['parked_fraction']:.0f}%")
+
+    work_through(runs, work, lambda r: _done(r, args.steps),
+                 lambda r: run_one(r, args.steps, args.envs, work, args.eval_episodes, plot=not args.no_plot), describe)
 
 
 def run_all(args) -> None:

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["claim", "release", "write_json", "spawn_workers", "dispatch", "ci", "compare", "fmt"]
+__all__ = ["claim", "release", "write_json", "spawn_workers", "work_through", "dispatch", "ci", "compare", "fmt"]
 
 
 def claim(work: Path, name: str) -> bool:
@@ -64,6 +64,32 @@ def spawn_workers(module: str, argv: list[str], workers: int, name: str) -> None
     codes = [p.wait() for p in procs]
     if any(codes):
         raise SystemExit(f"{name}: a worker failed (exit codes {codes})")
+
+
+def work_through(runs, work: Path, done, train, describe) -> None:
+    """The worker loop: train (``train(run)`` -> record) every run of the plan that is not ``done`` and
+    not claimed by another worker, one torch thread; a failed run is reported, left unclaimed and
+    retried by the next ``run``; ``describe(record)`` is the one-line result printed."""
+    import torch
+
+    torch.set_num_threads(1)
+    for run in runs:
+        if done(run) or not claim(work, run.name):
+            continue
+        try:
+            if done(run):  # finished by another worker between the check and the claim
+                continue
+            t = time.time()
+            try:
+                rec = train(run)
+            except Exception:  # one failed run must not stop the study
+                import traceback
+
+                print(f"[{time.strftime('%H:%M:%S')}] {run.name} FAILED:\n{traceback.format_exc()}", flush=True)
+                continue
+            print(f"[{time.strftime('%H:%M:%S')}] {run.name}: {time.time() - t:.0f}s, {describe(rec)}", flush=True)
+        finally:
+            release(work, run.name)
 
 
 def dispatch(args, run_all, worker, aggregate) -> None:

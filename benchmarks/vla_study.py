@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import ci, claim, compare, dispatch, fmt, release, spawn_workers, write_json
+from benchmarks.study import ci, compare, dispatch, fmt, spawn_workers, work_through, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "vla_runs"
@@ -130,32 +130,16 @@ def run_one(run: Run, args, work: Path) -> dict[str, Any]:
 
 
 def worker(args) -> None:
-    import torch
-
-    torch.set_num_threads(1)
     work = Path(args.work).expanduser()
     only = set(args.only.split(",")) if args.only else None
-    for run in plan(args.seeds):
-        if only and run.name.rsplit("_s", 1)[0] not in only:
-            continue
-        if _done(run, args.steps) or not claim(work, run.name):
-            continue
-        try:
-            if _done(run, args.steps):
-                continue
-            t = time.time()
-            try:
-                rec = run_one(run, args, work)
-            except Exception:  # one failed run must not stop the study; it is retried on the next `run`
-                import traceback
+    runs = [r for r in plan(args.seeds) if not only or r.name.rsplit("_s", 1)[0] in only]
 
-                print(f"[{time.strftime('%H:%M:%S')}] {run.name} FAILED:\n{traceback.format_exc()}", flush=True)
-                continue
-            last = rec["checkpoints"][-1]
-            print(f"[{time.strftime('%H:%M:%S')}] {run.name}: {time.time() - t:.0f}s, success {last['success_rate']:.2f}, "
-                  f"pi0 calls/episode {last['pi0_calls_per_episode']:.1f}, L {last['chunk_length']['mean']:.1f}", flush=True)
-        finally:
-            release(work, run.name)
+    def describe(rec: dict[str, Any]) -> str:
+        last = rec["checkpoints"][-1]
+        return (f"success {last['success_rate']:.2f}, pi0 calls/episode {last['pi0_calls_per_episode']:.1f}, "
+                f"L {last['chunk_length']['mean']:.1f}")
+
+    work_through(runs, work, lambda r: _done(r, args.steps), lambda r: run_one(r, args, work), describe)
 
 
 def _run_argv(args) -> list[str]:
