@@ -86,7 +86,10 @@ def _slim(ev: dict[str, Any]) -> dict[str, Any]:
 def base_info(base: str) -> dict[str, Any]:
     """What identifies the base in a run record: its folder name, training step and measured success."""
     path = Path(base).expanduser()
-    info: dict[str, Any] = {"name": path.name if path.is_dir() else base}
+    name = path.name if path.is_dir() else base
+    if path.is_dir() and path.parent.name == "snapshots":  # a `tarc-vla pretrain --keep-snapshots` snapshot
+        name = f"{path.parent.parent.name}/snapshots/{path.name}"
+    info: dict[str, Any] = {"name": name}
     meta = next((m for m in (path / "pretrained_model" / "tarc_tiny.json", path / "tarc_tiny.json") if m.is_file()), None)
     if meta is not None:  # written by `tarc-vla pretrain`: size and optimiser step (not the dataset's local path)
         pre = json.loads(meta.read_text()).get("pretrained", {})

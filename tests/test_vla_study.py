@@ -127,3 +127,33 @@ def test_worker_trains_one_run_records_it_and_skips_it_next_time(results, tmp_pa
     vla_study.main(argv)  # done: skipped
     assert path.stat().st_mtime_ns == mtime
     assert not list((work / "locks").iterdir())
+
+
+def test_base_provenance_reads_what_the_commands_wrote(tmp_path, monkeypatch):
+    from benchmarks import vla_base
+
+    monkeypatch.setattr(vla_base, "RESULTS", tmp_path / "results")
+    demos, run = tmp_path / "demos57", tmp_path / "base57"
+    demos.mkdir()
+    (demos / "demos_summary.json").write_text(json.dumps({
+        "episodes": 60, "frames": 6600, "seconds": {"total": 1.0},
+        "tasks": [{"suite": "libero_90", "task_id": 57, "attempted": 60, "succeeded": 60, "recorded": 60}],
+        "config": {"episodes": 30, "random_starts": 30, "out": str(demos)}}))
+    run.mkdir()
+    hist = [{"step": 10 * i, "loss": 1.0 / i, "steps_per_s": 2.5} for i in range(1, 5)]
+    (run / "pretrain_log.json").write_text(json.dumps({
+        "steps": 40, "frames": 6600, "episodes": 60, "parameters": 1_140_000, "size": "small", "dims": {},
+        "config": {"batch_size": 16, "lr": 3e-4, "dataset": str(demos)}, "history": hist}))
+    for step, rate, ci in ((20, 0.1, [float("nan")] * 2), (40, 0.4, [0.3, 0.5])):
+        snap = run / "snapshots" / f"{step:06d}"
+        snap.mkdir(parents=True)
+        (snap / "base_eval.json").write_text(json.dumps({
+            "success_rate": rate, "success_rate_ci": ci, "per_seed": {"0": rate}, "episodes_per_seed": 10,
+            "length": 20, "noise": "iid"}))
+    vla_base.main(["--demos", str(demos), "--pretrain", str(run), "--chosen", str(run / "snapshots" / "000040")])
+    rec = json.loads((tmp_path / "results" / "vla_base.json").read_text())
+    assert [(s["step"], s["success_rate"]) for s in rec["snapshots"]] == [(20, 0.1), (40, 0.4)]
+    assert rec["chosen"]["snapshot"] == "base57/snapshots/000040" and rec["chosen"]["success_rate"] == 0.4
+    assert rec["pretrain"]["loss_first"] == 1.0 and rec["demos"]["random_starts"] == 30
+    assert str(tmp_path) not in (tmp_path / "results" / "vla_base.json").read_text()
+    assert (tmp_path / "results" / "vla_base.png").stat().st_size > 0

@@ -1,0 +1,118 @@
+"""How the VLA study's base policy was made: demonstrations -> behaviour cloning -> chosen snapshot.
+
+    python -m benchmarks.vla_base --demos DEMOS --pretrain BASE_RUN --chosen BASE_RUN/snapshots/004000
+
+Reads what the commands wrote (``DEMOS/demos_summary.json`` from ``tarc-vla demos``,
+``BASE_RUN/pretrain_log.json`` from ``tarc-vla pretrain --keep-snapshots``, every
+``base_eval.json`` from ``tarc-vla base-eval``) and writes ``benchmarks/results/vla_base.json``
+(no local paths) and ``vla_base.png``: the flow-matching loss over training and the success of
+each evaluated snapshot with i.i.d. noise, the chosen one marked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from benchmarks.study import write_json
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _eval_summary(path: Path) -> dict[str, Any] | None:
+    if not path.is_file():
+        return None
+    e = json.loads(path.read_text())
+    return {k: e[k] for k in ("success_rate", "success_rate_ci", "per_seed", "episodes_per_seed", "length", "noise")}
+
+
+def collect(demos: Path, pretrain: Path, chosen: Path) -> dict[str, Any]:
+    d = json.loads((demos / "demos_summary.json").read_text())
+    log = json.loads((pretrain / "pretrain_log.json").read_text())
+    snaps = []
+    for s in sorted((pretrain / "snapshots").glob("*")) if (pretrain / "snapshots").is_dir() else []:
+        ev = _eval_summary(s / "base_eval.json")
+        if ev is not None:
+            snaps.append({"step": int(s.name), **ev})
+    hist = log["history"]
+    return {
+        "demos": {"episodes": d["episodes"], "frames": d["frames"], "seconds": d["seconds"],
+                  "tasks": [{k: t.get(k) for k in ("suite", "task_id", "task", "attempted", "succeeded", "by_source",
+                                                   "length_success", "recorded")} for t in d["tasks"]],
+                  "official_init_states": d["config"].get("episodes"), "random_starts": d["config"].get("random_starts")},
+        "pretrain": {"steps": log["steps"], "frames": log["frames"], "episodes": log["episodes"],
+                     "parameters": log["parameters"], "size": log["size"], "dims": log["dims"],
+                     "batch_size": log["config"]["batch_size"], "lr": log["config"]["lr"],
+                     "loss_first": hist[0]["loss"] if hist else None, "loss_last": hist[-1]["loss"] if hist else None,
+                     "steps_per_s_last": hist[-1]["steps_per_s"] if hist else None,
+                     "loss_curve": [[h["step"], h["loss"]] for h in hist]},
+        "snapshots": snaps,
+        "chosen": {"snapshot": f"{chosen.parent.parent.name}/{chosen.parent.name}/{chosen.name}"
+                   if chosen.parent.name == "snapshots" else chosen.name, **(_eval_summary(chosen / "base_eval.json") or {})},
+    }
+
+
+def plot(rec: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    curve = rec["pretrain"]["loss_curve"]
+    a.plot([c[0] for c in curve], [c[1] for c in curve], lw=1)
+    a.set_yscale("log")
+    a.set_xlabel("optimiser step")
+    a.set_ylabel("flow-matching loss (train batch)")
+    a.set_title(f"behaviour cloning: {rec['pretrain']['parameters'] / 1e6:.2f}M-param lerobot PI0, "
+                f"{rec['pretrain']['episodes']} demos")
+    a.grid(alpha=0.3)
+    s = rec["snapshots"]
+    if s:
+        def half(x: dict, side: int) -> float:  # CI half-width (0 for a single seed, whose CI is nan)
+            v = abs(x["success_rate_ci"][side] - x["success_rate"])
+            return 0.0 if math.isnan(v) else v
+
+        b.errorbar([x["step"] for x in s], [x["success_rate"] for x in s], fmt="o-", capsize=3,
+                   yerr=[[half(x, 0) for x in s], [half(x, 1) for x in s]], label="snapshot (i.i.d. noise, L = 20)")
+    ch = rec["chosen"]
+    if "success_rate" in ch:
+        step = int(ch["snapshot"].rsplit("/", 1)[-1]) if ch["snapshot"].rsplit("/", 1)[-1].isdigit() else None
+        if step is not None:
+            b.plot([step], [ch["success_rate"]], "r*", ms=14, label=f"chosen: {ch['success_rate']:.2f} "
+                                                                    f"({len(ch['per_seed'])} seeds x {ch['episodes_per_seed']} ep.)")
+    b.set_ylim(-0.05, 1.05)
+    b.set_xlabel("optimiser step")
+    b.set_ylabel("success rate, task 57")
+    b.set_title("base success by snapshot")
+    b.grid(alpha=0.3)
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.vla_base", description=__doc__.split("\n\n")[0])
+    p.add_argument("--demos", required=True, help="dataset folder written by `tarc-vla demos`")
+    p.add_argument("--pretrain", required=True, help="run folder written by `tarc-vla pretrain --keep-snapshots`")
+    p.add_argument("--chosen", required=True, help="the base the study uses (a snapshot folder or the run folder)")
+    args = p.parse_args(argv)
+    demos, pre, chosen = (Path(x).expanduser() for x in (args.demos, args.pretrain, args.chosen))
+    for flag, path, need in (("--demos", demos, "demos_summary.json"), ("--pretrain", pre, "pretrain_log.json")):
+        if not (path / need).is_file():
+            p.error(f"{flag} {path} has no {need}")
+    if not chosen.is_dir():
+        p.error(f"--chosen {chosen} is not a folder")
+    rec = collect(demos, pre, chosen)
+    write_json(RESULTS / "vla_base.json", rec)
+    plot(rec, RESULTS / "vla_base.png")
+    print(json.dumps({"demos": rec["demos"]["episodes"], "pretrain_steps": rec["pretrain"]["steps"],
+                      "snapshots": [(s["step"], s["success_rate"]) for s in rec["snapshots"]], "chosen": rec["chosen"]}))
+
+
+if __name__ == "__main__":
+    main()
