@@ -72,9 +72,9 @@ def plot(rec: dict[str, Any], path: Path) -> None:
     a.grid(alpha=0.3)
     s = rec["snapshots"]
     if s:
-        def half(x: dict, side: int) -> float:  # CI half-width (0 for a single seed, whose CI is nan)
-            v = abs(x["success_rate_ci"][side] - x["success_rate"])
-            return 0.0 if math.isnan(v) else v
+        def half(x: dict, side: int) -> float:  # CI half-width (0 for a single seed, which has no CI)
+            b = x["success_rate_ci"][side]
+            return 0.0 if b is None or math.isnan(b) else abs(b - x["success_rate"])
 
         b.errorbar([x["step"] for x in s], [x["success_rate"] for x in s], fmt="o-", capsize=3,
                    yerr=[[half(x, 0) for x in s], [half(x, 1) for x in s]], label="snapshot (i.i.d. noise, L = 20)")

@@ -462,8 +462,8 @@ def evaluate_base_seeds(backbone, cfg: BaseEvalConfig, seeds, progress: bool = T
 
     runs = [evaluate_base(backbone, replace(cfg, seed=int(s)), progress) for s in seeds]
     rates = [r["success_rate"] for r in runs]
-    ci = bootstrap_ci(rates) if len(rates) >= 2 else (float("nan"), float("nan"))
-    return {"success_rate": float(np.mean(rates)), "success_rate_ci": [float(ci[0]), float(ci[1])],
+    ci = [float(x) for x in bootstrap_ci(rates)] if len(rates) >= 2 else [None, None]  # no CI from one seed
+    return {"success_rate": float(np.mean(rates)), "success_rate_ci": ci,
             "per_seed": {str(s): r["success_rate"] for s, r in zip(seeds, runs)}, "seeds": [int(s) for s in seeds],
             "episodes_per_seed": cfg.episodes, "length": cfg.length, "first_init_state": cfg.first_init_state,
             "noise": runs[0]["noise"], "runs": runs}

@@ -144,7 +144,7 @@ def test_base_provenance_reads_what_the_commands_wrote(tmp_path, monkeypatch):
     (run / "pretrain_log.json").write_text(json.dumps({
         "steps": 40, "frames": 6600, "episodes": 60, "parameters": 1_140_000, "size": "small", "dims": {},
         "config": {"batch_size": 16, "lr": 3e-4, "dataset": str(demos)}, "history": hist}))
-    for step, rate, ci in ((20, 0.1, [float("nan")] * 2), (40, 0.4, [0.3, 0.5])):
+    for step, rate, ci in ((20, 0.1, [None, None]), (40, 0.4, [0.3, 0.5])):
         snap = run / "snapshots" / f"{step:06d}"
         snap.mkdir(parents=True)
         (snap / "base_eval.json").write_text(json.dumps({
