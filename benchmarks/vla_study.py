@@ -99,6 +99,9 @@ def base_info(base: str) -> dict[str, Any]:
         e = json.loads(ev.read_text())
         info.update({"success_rate_iid_noise": e["success_rate"], "success_rate_ci": e["success_rate_ci"],
                      "per_seed": e["per_seed"], "length": e["length"], "episodes_per_seed": e["episodes_per_seed"]})
+    zero = path / "base_eval_zero.json"  # `tarc-vla base-eval --noise zero`: where an untrained actor starts
+    if zero.is_file():
+        info["success_rate_zero_noise"] = json.loads(zero.read_text())["success_rate"]
     return info
 
 
@@ -277,10 +280,13 @@ def _plot_figure5(recs: list[dict[str, Any]], methods: list[str], s: dict[str, A
         b.errorbar(t["pi0_calls_per_episode"]["mean"], t["success_rate"]["mean"],
                    xerr=None if np.isnan(xe).any() else xe, yerr=None if np.isnan(ye).any() else ye,
                    fmt="o", color=colors[m], ms=8, capsize=3, label=m)
-    base = [x.get("success_rate_iid_noise") for x in s["base"] if x.get("success_rate_iid_noise") is not None]
+    refs = (("success_rate_iid_noise", "--", "base, i.i.d. noise, L = 20"),
+            ("success_rate_zero_noise", ":", "base, zero noise, L = 20"))
     for ax in (a, b):
-        if base:
-            ax.axhline(base[0], color="gray", ls="--", lw=1, label="base, i.i.d. noise, L = 20")
+        for key, ls, label in refs:
+            vals = [x[key] for x in s["base"] if x.get(key) is not None]
+            if vals:
+                ax.axhline(vals[0], color="gray", ls=ls, lw=1, label=label)
         ax.set_ylim(-0.05, 1.05)
         ax.set_ylabel("success rate (10 rollouts)")
         ax.grid(alpha=0.3)
@@ -377,9 +383,11 @@ def _write_note(s: dict[str, Any]) -> None:
            f"**Budget.** {s['budget_note']}.", ""]
     for b in s["base"]:
         if "success_rate_iid_noise" in b:
+            zero = (f"; {b['success_rate_zero_noise']:.2f} with all-zero noise (deterministic; where an untrained "
+                    "steering actor starts)" if b.get("success_rate_zero_noise") is not None else "")
             out.append(f"**Base.** `{b['name']}`: success {b['success_rate_iid_noise']:.2f} (CI {fmt(b['success_rate_ci'][0])}-"
                        f"{fmt(b['success_rate_ci'][1])}) with i.i.d. noise and L = {b['length']} "
-                       f"({b['episodes_per_seed']} episodes x {len(b['per_seed'])} seeds).")
+                       f"({b['episodes_per_seed']} episodes x {len(b['per_seed'])} seeds){zero}.")
     st = s["settings"]
     out += ["", f"**Settings.** {st['eval_episodes']} evaluation rollouts per checkpoint every {st['eval_every']:,} env steps "
             f"(official init states 0-{st['eval_episodes'] - 1}); steering observation `{st['encoder']}`, noise `{st['noise']}`, "

@@ -128,11 +128,13 @@ def _parser() -> argparse.ArgumentParser:
     be.add_argument("--episodes", type=int, default=10, help="episodes per seed, from official init states 0..N-1")
     be.add_argument("--seeds", type=_seed_list, default=[0, 1, 2], help="noise seeds (comma list); the seed is the unit of the CI")
     be.add_argument("--length", type=int, default=20, help="actions executed per pi0 chunk (20 = DSRL's QF)")
+    be.add_argument("--noise", default="iid", choices=["iid", "zero"],
+                    help="pi0's latent noise: i.i.d. N(0,1) per query, or all zeros (where an untrained steering actor starts)")
     be.add_argument("--envs", type=int, default=1, help="parallel envs (one pi0 pass serves all)")
     be.add_argument("--suite", default="libero_90")
     be.add_argument("--task", type=int, default=57)
     be.add_argument("--device", default="auto")
-    be.add_argument("--out", default=None, help="JSON file for the result (default: <base>/base_eval.json for a folder)")
+    be.add_argument("--out", default=None, help="JSON file for the result (default: <base>/base_eval.json, base_eval_zero.json with --noise zero, for a folder)")
     be.add_argument("--no-progress", action="store_true", help="no progress bars")
 
     from .demos import add_demos_parser  # scripted-expert LIBERO demos -> LeRobotDataset (tarc_vla.demos)
@@ -336,8 +338,10 @@ def _base_eval(args, parser) -> int:
     if args.out is not None:
         out = Path(args.out).expanduser()
     else:
-        out = base / "base_eval.json" if base.is_dir() else None
-    cfg = BaseEvalConfig(suite=args.suite, task=args.task, episodes=args.episodes, length=args.length, envs=args.envs)
+        name = "base_eval.json" if args.noise == "iid" else f"base_eval_{args.noise}.json"
+        out = base / name if base.is_dir() else None
+    cfg = BaseEvalConfig(suite=args.suite, task=args.task, episodes=args.episodes, length=args.length, envs=args.envs,
+                         noise=args.noise)
     _run_base_eval(args.base, cfg, args.seeds, args.device, out, not args.no_progress)
     return 0
 

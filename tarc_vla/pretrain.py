@@ -396,11 +396,16 @@ class Pretrainer:
 # ------------------------------------------------------------------------------------------------
 # Base success rate with i.i.d. noise
 # ------------------------------------------------------------------------------------------------
+BASE_NOISES = {"iid": "iid N(0,1) [50, 32] per query", "zero": "all-zero [50, 32] (deterministic)"}
+
+
 @dataclass
 class BaseEvalConfig:
-    """Rollouts of the unsteered base: i.i.d. N(0, 1) noise [50, 32] per query, ``length`` actions
-    executed per chunk (default 20 = the paper's QF = 20 baseline), episodes from official init
-    states ``first_init_state + e``."""
+    """Rollouts of the unsteered base: i.i.d. N(0, 1) noise [50, 32] per query (``noise="iid"``, how
+    pi0 is sampled) or the all-zero noise (``"zero"``: the deterministic reference a steering policy
+    starts from, since an untrained actor's mean steers near 0), ``length`` actions executed per
+    chunk (default 20 = the paper's QF = 20 baseline), episodes from official init states
+    ``first_init_state + e``."""
 
     suite: str = "libero_90"
     task: int = 57
@@ -409,6 +414,7 @@ class BaseEvalConfig:
     seed: int = 0
     envs: int = 1
     first_init_state: int = 0
+    noise: str = "iid"  # "iid" | "zero"
 
 
 @torch.no_grad()
@@ -420,6 +426,8 @@ def evaluate_base(backbone, cfg: BaseEvalConfig, progress: bool = True) -> dict:
 
     if not 1 <= cfg.length <= backbone.chunk_size:
         raise ValueError(f"--eval-length {cfg.length} is outside [1, {backbone.chunk_size}]")
+    if cfg.noise not in BASE_NOISES:
+        raise ValueError(f"--noise {cfg.noise!r} is not one of {', '.join(BASE_NOISES)}")
     n = min(cfg.envs, cfg.episodes)
     env = LiberoVecEnv(cfg.suite, cfg.task, num_envs=n, seed=cfg.seed)
     g = torch.Generator().manual_seed(cfg.seed)
@@ -433,6 +441,8 @@ def evaluate_base(backbone, cfg: BaseEvalConfig, progress: bool = True) -> dict:
         bar = tqdm(total=cfg.episodes, desc="base eval", unit="ep", disable=not progress)
         while running.any():
             noise = torch.randn(n, backbone.chunk_size, backbone.noise_dim, generator=g)
+            if cfg.noise == "zero":
+                noise = torch.zeros_like(noise)
             chunk = backbone.sample_chunk(obs, noise)
             res = env.run_chunks(chunk, np.full(n, cfg.length), running.copy())
             calls[running] += 1
@@ -452,7 +462,7 @@ def evaluate_base(backbone, cfg: BaseEvalConfig, progress: bool = True) -> dict:
         env.close()
     succ = [e["success"] for e in episodes]
     return {"success_rate": float(np.mean(succ)), "episodes": len(episodes), "length": cfg.length,
-            "noise": "iid N(0,1) [50, 32] per query", "seed": cfg.seed, "per_episode": episodes}
+            "noise": BASE_NOISES[cfg.noise], "seed": cfg.seed, "per_episode": episodes}
 
 
 def evaluate_base_seeds(backbone, cfg: BaseEvalConfig, seeds, progress: bool = True) -> dict:
