@@ -224,6 +224,13 @@ def test_snapshots_load_as_bases_and_base_eval_measures_each_seed(dataset, tmp_p
     assert all(r["per_episode"][0]["init_state"] == 0 for r in ev["runs"])  # same episode set, other noise
     assert ev["success_rate"] == pytest.approx(np.mean(list(ev["per_seed"].values())))
     assert _summary(capsys)["per_seed"] == ev["per_seed"]
+    # all-zero noise: deterministic, so two noise seeds give the same episode; its own default file
+    assert main(["base-eval", "--base", str(base), "--episodes", "1", "--seeds", "0,1", "--length", "50",
+                 "--noise", "zero", "--no-progress"]) == 0
+    z = json.loads((base / "base_eval_zero.json").read_text())
+    assert z["noise"].startswith("all-zero")
+    assert z["runs"][0]["per_episode"] == z["runs"][1]["per_episode"]
+    assert json.loads((base / "base_eval.json").read_text()) == ev  # the i.i.d. result is kept
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -231,6 +238,7 @@ def test_snapshots_load_as_bases_and_base_eval_measures_each_seed(dataset, tmp_p
     (["--length", "0"], "--length 0 is outside [1, 50]"),
     (["--episodes", "0"], "--episodes must be a positive integer, got 0"),
     (["--task", "999"], "999"),
+    (["--noise", "gaussian"], "invalid choice: 'gaussian'"),
 ])
 def test_base_eval_bad_input_ends_with_one_line(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
