@@ -51,8 +51,16 @@ def collect(demos: Path, pretrain: Path, chosen: Path) -> dict[str, Any]:
                      "loss_curve": [[h["step"], h["loss"]] for h in hist]},
         "snapshots": snaps,
         "chosen": {"snapshot": f"{chosen.parent.parent.name}/{chosen.parent.name}/{chosen.name}"
-                   if chosen.parent.name == "snapshots" else chosen.name, **(_eval_summary(chosen / "base_eval.json") or {})},
+                   if chosen.parent.name == "snapshots" else chosen.name, "step": _step(chosen),
+                   **(_eval_summary(chosen / "base_eval.json") or {}),
+                   "zero_noise": _eval_summary(chosen / "base_eval_zero.json")},
     }
+
+
+def _step(folder: Path) -> int | None:
+    """The optimiser step a saved base was written at (``tarc-vla pretrain`` records it)."""
+    meta = folder / "pretrained_model" / "tarc_tiny.json"
+    return json.loads(meta.read_text()).get("pretrained", {}).get("step") if meta.is_file() else None
 
 
 def plot(rec: dict[str, Any], path: Path) -> None:
@@ -79,11 +87,12 @@ def plot(rec: dict[str, Any], path: Path) -> None:
         b.errorbar([x["step"] for x in s], [x["success_rate"] for x in s], fmt="o-", capsize=3,
                    yerr=[[half(x, 0) for x in s], [half(x, 1) for x in s]], label="snapshot (i.i.d. noise, L = 20)")
     ch = rec["chosen"]
-    if "success_rate" in ch:
-        step = int(ch["snapshot"].rsplit("/", 1)[-1]) if ch["snapshot"].rsplit("/", 1)[-1].isdigit() else None
-        if step is not None:
-            b.plot([step], [ch["success_rate"]], "r*", ms=14, label=f"chosen: {ch['success_rate']:.2f} "
+    if "success_rate" in ch and ch["step"] is not None:
+        b.plot([ch["step"]], [ch["success_rate"]], "r*", ms=14, label=f"chosen, i.i.d. noise: {ch['success_rate']:.2f} "
                                                                     f"({len(ch['per_seed'])} seeds x {ch['episodes_per_seed']} ep.)")
+        if ch["zero_noise"]:
+            b.plot([ch["step"]], [ch["zero_noise"]["success_rate"]], "kx", ms=10,
+                   label=f"chosen, zero noise: {ch['zero_noise']['success_rate']:.2f}")
     b.set_ylim(-0.05, 1.05)
     b.set_xlabel("optimiser step")
     b.set_ylabel("success rate, task 57")

@@ -154,6 +154,7 @@ def test_base_provenance_reads_what_the_commands_wrote(tmp_path, monkeypatch):
     rec = json.loads((tmp_path / "results" / "vla_base.json").read_text())
     assert [(s["step"], s["success_rate"]) for s in rec["snapshots"]] == [(20, 0.1), (40, 0.4)]
     assert rec["chosen"]["snapshot"] == "base57/snapshots/000040" and rec["chosen"]["success_rate"] == 0.4
+    assert rec["chosen"]["zero_noise"] is None and rec["chosen"]["step"] is None  # not written by these fakes
     assert rec["pretrain"]["loss_first"] == 1.0 and rec["demos"]["random_starts"] == 30
     assert str(tmp_path) not in (tmp_path / "results" / "vla_base.json").read_text()
     assert (tmp_path / "results" / "vla_base.png").stat().st_size > 0
