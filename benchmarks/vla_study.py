@@ -187,7 +187,16 @@ def episode_metrics(ev: dict[str, Any]) -> dict[str, float]:
             "episode_length": ev["episode_length"]["mean"]}
 
 
-METRICS = ("success_rate", "pi0_calls_per_episode", "queries_per_100_steps", "chunk_length_mean",
+def _run_metrics(rec: dict[str, Any]) -> dict[str, float]:
+    """A run's final-checkpoint numbers (the paper's read-out) plus its success averaged over all
+    checkpoints (less noisy with 10 rollouts each, and it sees a rise or a decline during training)."""
+    import numpy as np
+
+    return {**episode_metrics(rec["checkpoints"][-1]),
+            "success_rate_all_checkpoints": float(np.mean([c["success_rate"] for c in rec["checkpoints"]]))}
+
+
+METRICS = ("success_rate", "success_rate_all_checkpoints", "pi0_calls_per_episode", "queries_per_100_steps", "chunk_length_mean",
            "chunk_length_std", "chunk_length_min", "chunk_length_max", "chunk_length_within_episode_std",
            "chunk_length_within_episode_range", "episode_length")
 
@@ -199,7 +208,7 @@ def aggregate(args) -> dict[str, Any]:
     if not recs:
         raise SystemExit(f"vla_study: no run results in {RUNS}; run `python -m benchmarks.vla_study run --base BASE` first")
     methods = [m for m, _, _ in METHODS if any(r["method"] == m for r in recs)]
-    final = {m: [episode_metrics(r["checkpoints"][-1]) for r in recs if r["method"] == m] for m in methods}
+    final = {m: [_run_metrics(r) for r in recs if r["method"] == m] for m in methods}
     table = {m: {k: {"mean": float(np.mean([x[k] for x in final[m]])), "ci": list(ci([x[k] for x in final[m]])),
                      "seeds": [x[k] for x in final[m]]} for k in METRICS} for m in methods}
     comparisons: dict[str, Any] = {}
@@ -213,6 +222,8 @@ def aggregate(args) -> dict[str, Any]:
             rate = b["queries_per_100_steps"]["mean"]
             comparisons[f"{m} vs {BASELINE}"] = {
                 "success_rate": compare(t["success_rate"]["seeds"], b["success_rate"]["seeds"]),
+                "success_rate_all_checkpoints": compare(t["success_rate_all_checkpoints"]["seeds"],
+                                                        b["success_rate_all_checkpoints"]["seeds"]),
                 "pi0_calls_per_episode": compare(t["pi0_calls_per_episode"]["seeds"], b["pi0_calls_per_episode"]["seeds"]),
                 "pi0_call_reduction": 1.0 - t["pi0_calls_per_episode"]["mean"] / calls if calls > 0 else math.nan,
                 "query_rate_reduction": 1.0 - t["queries_per_100_steps"]["mean"] / rate if rate > 0 else math.nan,
@@ -364,9 +375,12 @@ def _reading(s: dict[str, Any]) -> list[str]:
         if "pi0_call_reduction" in c:
             red = (f"; pi0 calls per episode: {_fewer(c['pi0_call_reduction'])} (queries per env step: "
                    f"{_fewer(c['query_rate_reduction'])}; paper, TARC vs QF=20: 38% fewer calls)")
-        lines.append(f"- **{name}**, success: delta {su['delta']:+.2f} (bootstrap CI {su['delta_ci'][0]:+.2f} to "
-                     f"{su['delta_ci'][1]:+.2f}), permutation p = {su['permutation_p']:.3f} ({diff}), TOST p = "
-                     f"{su['tost_p']:.3f} (margin {su['tost_margin']:.3f}): {eq}{red}.")
+        allc = c.get("success_rate_all_checkpoints", {})
+        over = (f"; averaged over all checkpoints delta {allc['delta']:+.2f} (CI {allc['delta_ci'][0]:+.2f} to "
+                f"{allc['delta_ci'][1]:+.2f}, permutation p = {allc['permutation_p']:.3f})" if "delta" in allc else "")
+        lines.append(f"- **{name}**, final-checkpoint success: delta {su['delta']:+.2f} (bootstrap CI {su['delta_ci'][0]:+.2f} "
+                     f"to {su['delta_ci'][1]:+.2f}), permutation p = {su['permutation_p']:.3f} ({diff}), TOST p = "
+                     f"{su['tost_p']:.3f} (margin {su['tost_margin']:.3f}): {eq}{over}{red}.")
     for m in s["methods"]:
         if m.startswith("TARC"):
             t = s["table"][m]
@@ -394,11 +408,12 @@ def _write_note(s: dict[str, Any]) -> None:
             f"L in [{st['l_min']}, {st['l_max']}]; SAC UTD {st['sac']['utd']}, batch {st['sac']['batch_size']}, "
             f"warm-up {st['sac']['warmup']} decisions, gamma {st['sac']['gamma']}.", "",
             "## Final checkpoints", "",
-            "| method | seeds | success | pi0 calls / episode | queries / 100 steps | L mean | L std within episode | L min-max | episode length |",
-            "|---|---|---|---|---|---|---|---|---|"]
+            "| method | seeds | success | success, mean of all checkpoints | pi0 calls / episode | queries / 100 steps | L mean | L std within episode | L min-max | episode length |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for m in s["methods"]:
         t = s["table"][m]
-        out.append(f"| {m} | {len(t['success_rate']['seeds'])} | {_cell(t, 'success_rate')} | {_cell(t, 'pi0_calls_per_episode', 1)} | "
+        out.append(f"| {m} | {len(t['success_rate']['seeds'])} | {_cell(t, 'success_rate')} | "
+                   f"{_cell(t, 'success_rate_all_checkpoints')} | {_cell(t, 'pi0_calls_per_episode', 1)} | "
                    f"{_cell(t, 'queries_per_100_steps')} | {_cell(t, 'chunk_length_mean', 1)} | "
                    f"{_cell(t, 'chunk_length_within_episode_std', 1)} | {t['chunk_length_min']['mean']:.0f}-"
                    f"{t['chunk_length_max']['mean']:.0f} | {_cell(t, 'episode_length', 0)} |")

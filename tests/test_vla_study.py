@@ -76,6 +76,7 @@ def test_aggregate_builds_table_tests_and_figures(results):
     t = s["table"]
     assert t["DSRL QF=20"]["success_rate"]["seeds"] == [0.6, 0.5, 0.7]
     assert t["TARC c=20"]["success_rate"]["mean"] == pytest.approx(2 / 3)
+    assert t["DSRL QF=20"]["success_rate_all_checkpoints"]["seeds"] == pytest.approx([0.45, 0.35, 0.5])
     assert t["TARC c=20"]["chunk_length_min"]["mean"] == 10 and t["TARC c=20"]["chunk_length_max"]["mean"] == 40
     c = s["comparisons"]["TARC c=20 vs DSRL QF=20"]
     assert c["pi0_call_reduction"] == pytest.approx(1 - 3 / 6)  # 3 calls vs 6 per episode
