@@ -53,7 +53,8 @@ def collect(demos: Path, pretrain: Path, chosen: Path) -> dict[str, Any]:
         "chosen": {"snapshot": f"{chosen.parent.parent.name}/{chosen.parent.name}/{chosen.name}"
                    if chosen.parent.name == "snapshots" else chosen.name, "step": _step(chosen),
                    **(_eval_summary(chosen / "base_eval.json") or {}),
-                   "zero_noise": _eval_summary(chosen / "base_eval_zero.json")},
+                   "zero_noise": _eval_summary(chosen / "base_eval_zero.json"),
+                   "all_evaluations": [{"file": f.name, **_eval_summary(f)} for f in sorted(chosen.glob("base_eval*.json"))]},
     }
 
 
