@@ -249,6 +249,8 @@ def aggregate(args) -> dict[str, Any]:
         "settings": {k: recs[0]["config"][k] for k in ("eval_every", "eval_episodes", "encoder", "noise", "l_min", "l_max")}
                     | {"sac": recs[0]["config"]["sac"]},
         "paper": PAPER,
+        "budgets": {m: mode["budget"] for m, _, mode in METHODS if "budget" in mode and m in methods},
+        "final_lambda": {m: [r["train"]["final_cost"] for r in recs if r["method"] == m] for m in methods},
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     write_json(RESULTS / "vla_summary.json", summary)
@@ -381,6 +383,11 @@ def _reading(s: dict[str, Any]) -> list[str]:
         lines.append(f"- **{name}**, final-checkpoint success: delta {su['delta']:+.2f} (bootstrap CI {su['delta_ci'][0]:+.2f} "
                      f"to {su['delta_ci'][1]:+.2f}), permutation p = {su['permutation_p']:.3f} ({diff}), TOST p = "
                      f"{su['tost_p']:.3f} (margin {su['tost_margin']:.3f}): {eq}{over}{red}.")
+    for m, k in s.get("budgets", {}).items():
+        lines.append(f"- **{m}, the budget**: realised {s['table'][m]['queries_per_100_steps']['mean'] / 100:.3f} queries per "
+                     f"env step at the final evaluation against K = {k:g}; lambda ended at "
+                     f"{', '.join(f'{x:.1f}' for x in s['final_lambda'][m])} (from c = 20) per seed "
+                     "(the dual ascent of eq. 4 raises the price while the ratio is above K).")
     for m in s["methods"]:
         if m.startswith("TARC"):
             t = s["table"][m]

@@ -39,7 +39,7 @@ def _record(method: str, seed: int, successes: list[int], lengths: list[int]) ->
                        "l_min": 5, "l_max": 50, "sac": {"utd": 20, "batch_size": 256, "warmup": 40, "gamma": 0.999}},
             "base": {"name": "base57", "success_rate_iid_noise": 0.3, "success_rate_ci": [0.2, 0.4],
                      "per_seed": {"0": 0.3}, "length": 20, "episodes_per_seed": 10},
-            "train": {"wall_time_s": 60.0 * (seed + 1)}, "checkpoints": cps}
+            "train": {"wall_time_s": 60.0 * (seed + 1), "final_cost": 20.0 + seed}, "checkpoints": cps}
 
 
 @pytest.fixture
@@ -69,7 +69,7 @@ def test_episode_metrics_measure_spread_within_episodes():
 def test_aggregate_builds_table_tests_and_figures(results):
     for s, (a, b, c) in enumerate([(6, 7, 3), (5, 6, 4), (7, 7, 2)]):
         for method, n, lengths in (("DSRL QF=20", a, [20] * 6), ("TARC c=20", b, [10, 30, 40]),
-                                   ("DSRL QF=32", c, [32] * 4)):
+                                   ("DSRL QF=32", c, [32] * 4), ("TARC K=0.03", b, [30, 40])):
             rec = _record(method, s, [n // 2, n], lengths)
             vla_study.write_json(vla_study.RUNS / f"{rec['name']}.json", rec)
     s = vla_study.aggregate(None)
@@ -83,11 +83,13 @@ def test_aggregate_builds_table_tests_and_figures(results):
     assert c["success_rate"]["delta"] == pytest.approx(2 / 3 - 0.6)
     assert c["success_rate"]["tost_margin"] == pytest.approx(0.05 * 0.6)  # 5% of the baseline mean
     assert "TARC c=20 vs DSRL QF=32" in s["comparisons"]
+    assert s["budgets"] == {"TARC K=0.03": 0.03} and s["final_lambda"]["TARC K=0.03"] == [20.0, 21.0, 22.0]
     assert s["budget_note"].startswith("2,000 env steps per run = 2% of DSRL's")
     for f in ("vla_summary.json", "vla_study.md", "vla_fig5.png", "vla_chunk_length.png"):
         assert (results / f).stat().st_size > 0, f
     md = (results / "vla_study.md").read_text()
     assert "| TARC c=20 | 3 | 0.67" in md and "pi0 calls per episode: 50% fewer" in md and "p = 0.100" in md
+    assert "lambda ended at 20.0, 21.0, 22.0" in md
     assert "/somewhere/on/this/machine" not in (results / "vla_summary.json").read_text()
 
 
