@@ -249,6 +249,7 @@ def aggregate(args) -> dict[str, Any]:
         "settings": {k: recs[0]["config"][k] for k in ("eval_every", "eval_episodes", "encoder", "noise", "l_min", "l_max")}
                     | {"sac": recs[0]["config"]["sac"]},
         "paper": PAPER,
+        "base_references": base_references([json.loads(b) for b in bases]),
         "budgets": {m: mode["budget"] for m, _, mode in METHODS if "budget" in mode and m in methods},
         "final_lambda": {m: [r["train"]["final_cost"] for r in recs if r["method"] == m] for m in methods},
     }
@@ -259,6 +260,21 @@ def aggregate(args) -> dict[str, Any]:
     _write_note(summary)
     print((RESULTS / "vla_study.md").read_text())
     return summary
+
+
+def base_references(bases: list[dict[str, Any]]) -> list[tuple[str, float]]:
+    """The unsteered base's success rates to draw as reference lines: every evaluation listed in
+    ``vla_base.json`` (i.i.d. and zero noise, each L) when it describes this base, else the runs' own record."""
+    prov = RESULTS / "vla_base.json"
+    names = {b["name"] for b in bases}
+    if prov.is_file():
+        chosen = json.loads(prov.read_text())["chosen"]
+        if chosen.get("snapshot") in names:
+            return [(f"base, {'zero' if e['noise'].startswith('all-zero') else 'i.i.d.'} noise, L = {e['length']} "
+                     f"({len(e['per_seed'])} seed{'s' if len(e['per_seed']) > 1 else ''})", e["success_rate"])
+                    for e in chosen.get("all_evaluations", [])]
+    return [(f"base, i.i.d. noise, L = {b['length']}", b["success_rate_iid_noise"]) for b in bases[:1]
+            if "success_rate_iid_noise" in b]
 
 
 def _curves(recs: list[dict[str, Any]], method: str) -> tuple[list[float], list[list[float]]]:
@@ -293,13 +309,10 @@ def _plot_figure5(recs: list[dict[str, Any]], methods: list[str], s: dict[str, A
         b.errorbar(t["pi0_calls_per_episode"]["mean"], t["success_rate"]["mean"],
                    xerr=None if np.isnan(xe).any() else xe, yerr=None if np.isnan(ye).any() else ye,
                    fmt="o", color=colors[m], ms=8, capsize=3, label=m)
-    refs = (("success_rate_iid_noise", "--", "base, i.i.d. noise, L = 20"),
-            ("success_rate_zero_noise", ":", "base, zero noise, L = 20"))
+    styles = ("--", ":", "-.", (0, (1, 3)))
     for ax in (a, b):
-        for key, ls, label in refs:
-            vals = [x[key] for x in s["base"] if x.get(key) is not None]
-            if vals:
-                ax.axhline(vals[0], color="gray", ls=ls, lw=1, label=label)
+        for (label, value), ls in zip(s["base_references"], styles):
+            ax.axhline(value, color="gray", ls=ls, lw=1, label=label)
         ax.set_ylim(-0.05, 1.05)
         ax.set_ylabel("success rate (10 rollouts)")
         ax.grid(alpha=0.3)
@@ -409,6 +422,9 @@ def _write_note(s: dict[str, Any]) -> None:
             out.append(f"**Base.** `{b['name']}`: success {b['success_rate_iid_noise']:.2f} (CI {fmt(b['success_rate_ci'][0])}-"
                        f"{fmt(b['success_rate_ci'][1])}) with i.i.d. noise and L = {b['length']} "
                        f"({b['episodes_per_seed']} episodes x {len(b['per_seed'])} seeds){zero}.")
+    if s["base_references"]:
+        out += ["", "**Unsteered base (reference lines in the plots).** " +
+                "; ".join(f"{label}: {value:.2f}" for label, value in s["base_references"]) + "."]
     st = s["settings"]
     out += ["", f"**Settings.** {st['eval_episodes']} evaluation rollouts per checkpoint every {st['eval_every']:,} env steps "
             f"(official init states 0-{st['eval_episodes'] - 1}); steering observation `{st['encoder']}`, noise `{st['noise']}`, "

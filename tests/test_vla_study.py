@@ -161,3 +161,14 @@ def test_base_provenance_reads_what_the_commands_wrote(tmp_path, monkeypatch):
     assert rec["pretrain"]["loss_first"] == 1.0 and rec["demos"]["random_starts"] == 30
     assert str(tmp_path) not in (tmp_path / "results" / "vla_base.json").read_text()
     assert (tmp_path / "results" / "vla_base.png").stat().st_size > 0
+
+
+def test_reference_lines_come_from_the_base_provenance_when_it_names_this_base(results):
+    bases = [{"name": "base57", "success_rate_iid_noise": 0.3, "length": 20}]
+    assert vla_study.base_references(bases) == [("base, i.i.d. noise, L = 20", 0.3)]
+    (results / "vla_base.json").write_text(json.dumps({"chosen": {"snapshot": "base57", "all_evaluations": [
+        {"noise": "iid N(0,1) [50, 32] per query", "length": 20, "per_seed": {"0": 0.2, "1": 0.4}, "success_rate": 0.3},
+        {"noise": "all-zero [50, 32] (deterministic)", "length": 32, "per_seed": {"0": 0.5}, "success_rate": 0.5}]}}))
+    assert vla_study.base_references(bases) == [("base, i.i.d. noise, L = 20 (2 seeds)", 0.3),
+                                                ("base, zero noise, L = 32 (1 seed)", 0.5)]
+    assert vla_study.base_references([{"name": "other"}]) == []  # a provenance file of another base is not used
