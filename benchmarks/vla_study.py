@@ -211,30 +211,23 @@ def aggregate(args) -> dict[str, Any]:
     final = {m: [_run_metrics(r) for r in recs if r["method"] == m] for m in methods}
     table = {m: {k: {"mean": float(np.mean([x[k] for x in final[m]])), "ci": list(ci([x[k] for x in final[m]])),
                      "seeds": [x[k] for x in final[m]]} for k in METRICS} for m in methods}
+    def versus(m: str, base: str, keys: tuple[str, ...]) -> dict[str, Any]:
+        return {k: compare(table[m][k]["seeds"], table[base][k]["seeds"]) for k in keys}
+
     comparisons: dict[str, Any] = {}
     if BASELINE in table:
         b = table[BASELINE]
-        for m in methods:
-            if m == BASELINE:
-                continue
+        calls, rate = b["pi0_calls_per_episode"]["mean"], b["queries_per_100_steps"]["mean"]
+        for m in (m for m in methods if m != BASELINE):
             t = table[m]
-            calls = b["pi0_calls_per_episode"]["mean"]
-            rate = b["queries_per_100_steps"]["mean"]
             comparisons[f"{m} vs {BASELINE}"] = {
-                "success_rate": compare(t["success_rate"]["seeds"], b["success_rate"]["seeds"]),
-                "success_rate_all_checkpoints": compare(t["success_rate_all_checkpoints"]["seeds"],
-                                                        b["success_rate_all_checkpoints"]["seeds"]),
-                "pi0_calls_per_episode": compare(t["pi0_calls_per_episode"]["seeds"], b["pi0_calls_per_episode"]["seeds"]),
+                **versus(m, BASELINE, ("success_rate", "success_rate_all_checkpoints", "pi0_calls_per_episode")),
                 "pi0_call_reduction": 1.0 - t["pi0_calls_per_episode"]["mean"] / calls if calls > 0 else math.nan,
                 "query_rate_reduction": 1.0 - t["queries_per_100_steps"]["mean"] / rate if rate > 0 else math.nan,
             }
     if "DSRL QF=32" in table:
-        for m in methods:
-            if m.startswith("TARC"):
-                comparisons[f"{m} vs DSRL QF=32"] = {
-                    "success_rate": compare(table[m]["success_rate"]["seeds"], table["DSRL QF=32"]["success_rate"]["seeds"]),
-                    "pi0_calls_per_episode": compare(table[m]["pi0_calls_per_episode"]["seeds"],
-                                                     table["DSRL QF=32"]["pi0_calls_per_episode"]["seeds"])}
+        for m in (m for m in methods if m.startswith("TARC")):
+            comparisons[f"{m} vs DSRL QF=32"] = versus(m, "DSRL QF=32", ("success_rate", "pi0_calls_per_episode"))
     steps = sorted({r["config"]["steps"] for r in recs})
     wall = [r["train"]["wall_time_s"] for r in recs]
     bases = sorted({json.dumps(r["base"], sort_keys=True) for r in recs})
