@@ -111,22 +111,16 @@ def run_one(run: Run, args, work: Path) -> dict[str, Any]:
     from tarc_vla.trainer import Trainer
 
     cfg = train_config(run, args, work)
-    out = Path(cfg.out)
-    wall_file = out / "study_wall_time.json"  # training wall-clock summed over the sessions of a resumed run
-    before = json.loads(wall_file.read_text())["wall_time_s"] if wall_file.is_file() else 0.0
-    t0 = time.time()
-    trainer = Trainer(cfg, resume=latest_checkpoint(out) is not None)
+    trainer = Trainer(cfg, resume=latest_checkpoint(Path(cfg.out)) is not None)
     try:
         history = trainer.train()
     finally:
         trainer.close()
-    wall = before + time.time() - t0
-    write_json(wall_file, {"wall_time_s": wall})
     record = {
         "name": run.name, "method": run.method, "seed": run.seed, "config": {**cfg.to_dict(), "out": None},
         "base": base_info(args.base),
         "train": {"env_steps": trainer.env_steps, "decisions": trainer.decisions, "episodes": trainer.episodes,
-                  "final_cost": trainer.cost, "wall_time_s": wall},
+                  "final_cost": trainer.cost, "wall_time_s": trainer.wall_time_s},  # summed over resumed sessions
         "checkpoints": [_slim(h) for h in history],
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }

@@ -32,7 +32,9 @@ Checkpoints are written every ``eval_every`` env steps (and at the end), each on
 same init states. At a checkpoint the training envs are reset, so a resume continues from
 exactly the state the uninterrupted run is in: networks, Adam states, temperature, target critic,
 the replay buffer, lambda, every random generator and the envs' init-state counters are restored
-(``tarc_vla.checkpoint``); only work after the newest checkpoint is redone.
+(``tarc_vla.checkpoint``); only work after the newest checkpoint is redone. A checkpoint whose
+evaluation was cut is evaluated first on resume, and the training wall-clock time (``wall_time_s``,
+evaluations included) is summed over the sessions of a resumed run.
 """
 
 from __future__ import annotations
@@ -249,6 +251,8 @@ class Trainer:
         self.episodes = 0
         self.next_eval = cfg.eval_every
         self.history: list[dict] = []
+        self.wall_time_s = 0.0  # training wall-clock up to the newest checkpoint, over all sessions
+        self.unevaluated: Path | None = None  # a restored checkpoint whose evaluation was cut
         if self.resume_from is not None:
             self._load(self.resume_from)
             print(f"resuming {self.out} from {self.resume_from.name} ({self.env_steps} env steps) with its saved "
@@ -261,15 +265,19 @@ class Trainer:
         from tqdm import tqdm
 
         cfg = self.cfg
+        self._session = (time.time(), self.wall_time_s)
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
         writer = SummaryWriter(str(self.out / "tensorboard"), purge_step=self.env_steps or None)
         bar = tqdm(total=cfg.steps, initial=min(self.env_steps, cfg.steps), unit="step", dynamic_ncols=True,
                    desc=f"tarc {cfg.mode} {cfg.suite}/{cfg.task}")
         n = self.env.num_envs
-        obs = self.env.reset()
-        ep = self._fresh_episodes(n)
         try:
+            if self.unevaluated is not None:  # evaluated on the envs before training resets them
+                self.history.append(self._evaluate(self.unevaluated, writer))
+                self.unevaluated = None
+            obs = self.env.reset()
+            ep = self._fresh_episodes(n)
             while self.env_steps < cfg.steps:
                 obs, info = self._round(obs, ep, writer)
                 bar.update(min(info["steps"], max(cfg.steps - bar.n, 0)))
@@ -283,9 +291,14 @@ class Trainer:
                         obs = self.env.reset()
                         ep = self._fresh_episodes(n)
         finally:
+            self.wall_time_s = self._elapsed()
             bar.close()
             writer.close()
         return self.history
+
+    def _elapsed(self) -> float:
+        start, before = self._session
+        return before + time.time() - start
 
     def close(self) -> None:
         """Close the simulators while their renderer is alive (avoids EGL errors at interpreter exit)."""
@@ -375,7 +388,12 @@ class Trainer:
 
     def _checkpoint_and_eval(self, writer) -> dict:
         path = ckpt_io.checkpoint_dir(self.out, self.env_steps)
+        self.wall_time_s = self._elapsed()
         self.save(path)
+        return self._evaluate(path, writer)
+
+    def _evaluate(self, path: Path, writer) -> dict:
+        """Evaluate the policy as saved at checkpoint ``path``; its ``eval_info.json`` marks it evaluated."""
         env = self.eval_env
         resets = env.resets.copy()  # the training envs' init-state order must not depend on evaluations
         result = evaluate(self.policy, env, self.cfg.eval_episodes)
@@ -418,6 +436,7 @@ class Trainer:
             "numpy_random": _jsonable(np.random.get_state()),
             "history": self.history,
             "time": time.time(),
+            "wall_time_s": self.wall_time_s,
         }
         gens = {"explore": self.explore_gen.get_state(), "augment": self.augment_gen.get_state(),
                 "torch": torch.get_rng_state()}
@@ -443,9 +462,12 @@ class Trainer:
         self.env.resets[:] = np.asarray(state["env_resets"], dtype=np.int64)
         random.setstate(_from_jsonable_random(state["python_random"]))
         np.random.set_state(_from_jsonable_numpy(state["numpy_random"]))
+        self.wall_time_s = state.get("wall_time_s", 0.0)  # absent in checkpoints written before it was kept
         self.history = state["history"]  # evaluations before this checkpoint; add its own (written after saving)
         if (path / "eval_info.json").is_file():
             self.history.append(json.loads((path / "eval_info.json").read_text()))
+        else:
+            self.unevaluated = path
         gens = ckpt_io.load_tree(ts, "generators")
         self.explore_gen.set_state(gens["explore"])
         self.augment_gen.set_state(gens["augment"])

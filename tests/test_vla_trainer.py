@@ -179,7 +179,11 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     final = {"sac": {k: v.clone() for k, v in a.sac.state_dict().items()},
              "train": flatten_state(a.sac.training_state())[0], "replay": a.replay.state_dict(),
              "explore": a.explore_gen.get_state(), "augment": a.augment_gen.get_state()}
+    saved_wall = json.loads((ck / "training_state" / "trainer_state.json").read_text())["wall_time_s"]
+    assert 0 < saved_wall < a.wall_time_s  # the evaluation after saving is counted in the run's total
+    (ck / "eval_info.json").unlink()  # as if the session had ended during this checkpoint's evaluation
     resumed = Trainer(_cfg(a_out, steps=40), resume=True, env=env, backbone=backbone)
+    assert resumed.unevaluated == ck and resumed.history == [] and resumed.wall_time_s == saved_wall
     assert resumed.env_steps == a.env_steps and resumed.decisions == a.decisions and resumed.cost == a.cost
     assert resumed.next_eval == a.next_eval and resumed.env.resets.tolist() == a_resets
     for name, p in resumed.sac.state_dict().items():
@@ -190,10 +194,14 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     assert len(resumed.replay) == len(a.replay) > 0 and all(torch.equal(rb[k], final["replay"][k]) for k in rb)
     assert torch.equal(resumed.explore_gen.get_state(), final["explore"])
     assert torch.equal(resumed.augment_gen.get_state(), final["augment"])
-    assert [h["env_steps"] for h in resumed.history] == [h["env_steps"] for h in hist]
-    # ... and it continues: more env steps, one more evaluated checkpoint
+    # ... and it continues: the cut evaluation first (the same deterministic result), then more env
+    # steps and one more evaluated checkpoint
     hist2 = resumed.train()
+    assert (ck / "eval_info.json").is_file() and resumed.unevaluated is None
+    assert {k: hist2[0][k] for k in ("env_steps", "success_rate", "episode_lengths", "per_episode")} == \
+        {k: info[k] for k in ("env_steps", "success_rate", "episode_lengths", "per_episode")}
     assert resumed.env_steps >= 40 and len(hist2) == 2 and hist2[-1]["env_steps"] == resumed.env_steps
+    assert resumed.wall_time_s > saved_wall
     assert latest_checkpoint(a_out) != ck
 
 
