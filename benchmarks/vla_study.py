@@ -190,6 +190,23 @@ def _run_metrics(rec: dict[str, Any]) -> dict[str, float]:
             "success_rate_all_checkpoints": float(np.mean([c["success_rate"] for c in rec["checkpoints"]]))}
 
 
+def over_training(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One method's checkpoints in order: env steps (mean over seeds) and, for success, pi0 calls per
+    episode and mean L, the mean, bootstrap CI and per-seed values (checkpoints all seeds have)."""
+    import numpy as np
+
+    rows = []
+    for i in range(min(len(r["checkpoints"]) for r in runs)):
+        per = [episode_metrics(r["checkpoints"][i]) for r in runs]
+        row: dict[str, Any] = {"env_steps": float(np.mean([r["checkpoints"][i]["env_steps"] for r in runs]))}
+        for k in CURVES:
+            v = [x[k] for x in per]
+            row[k] = {"mean": float(np.mean(v)), "ci": list(ci(v)), "seeds": v}
+        rows.append(row)
+    return rows
+
+
+CURVES = ("success_rate", "pi0_calls_per_episode", "chunk_length_mean")
 METRICS = ("success_rate", "success_rate_all_checkpoints", "pi0_calls_per_episode", "queries_per_100_steps", "chunk_length_mean",
            "chunk_length_std", "chunk_length_min", "chunk_length_max", "chunk_length_within_episode_std",
            "chunk_length_within_episode_range", "episode_length")
@@ -227,6 +244,7 @@ def aggregate(args) -> dict[str, Any]:
     bases = sorted({json.dumps(r["base"], sort_keys=True) for r in recs})
     summary = {
         "methods": methods, "table": table, "comparisons": comparisons, "runs": len(recs),
+        "over_training": {m: over_training([r for r in recs if r["method"] == m]) for m in methods},
         "seeds": {m: sorted(r["seed"] for r in recs if r["method"] == m) for m in methods},
         "steps_per_run": steps, "dsrl_steps": DSRL_STEPS,
         "budget_note": (f"{', '.join(f'{s:,}' for s in steps)} env steps per run = {steps[0] / DSRL_STEPS:.0%} of DSRL's "
@@ -242,7 +260,7 @@ def aggregate(args) -> dict[str, Any]:
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     write_json(RESULTS / "vla_summary.json", summary)
-    _plot_figure5(recs, methods, summary)
+    _plot_figure5(methods, summary)
     _plot_chunk_lengths(recs)
     _write_note(summary)
     print((RESULTS / "vla_study.md").read_text())
@@ -264,31 +282,26 @@ def base_references(bases: list[dict[str, Any]]) -> list[tuple[str, float]]:
             if "success_rate_iid_noise" in b]
 
 
-def _curves(recs: list[dict[str, Any]], method: str) -> tuple[list[float], list[list[float]]]:
-    """Env steps (mean over seeds per checkpoint index) and the per-seed success rates."""
-    runs = [r for r in recs if r["method"] == method]
-    n = min(len(r["checkpoints"]) for r in runs)
-    steps = [float(sum(r["checkpoints"][i]["env_steps"] for r in runs) / len(runs)) for i in range(n)]
-    return steps, [[r["checkpoints"][i]["success_rate"] for r in runs] for i in range(n)]
-
-
-def _plot_figure5(recs: list[dict[str, Any]], methods: list[str], s: dict[str, Any]) -> None:
-    """Paper figure 5: (a) success over training, (b) success against pi0 calls per episode."""
+def _plot_figure5(methods: list[str], s: dict[str, Any]) -> None:
+    """Paper figure 5: (a) success over training, (b) success against pi0 calls per episode; and (c)
+    pi0 calls per episode over training, where the adaptive chunk length shows how it moves."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.6))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(18, 4.6))
     colors = dict(zip([m for m, _, _ in METHODS], ("tab:blue", "tab:cyan", "tab:red", "tab:orange")))
     for m in methods:
-        steps, per = _curves(recs, m)
-        mean = [float(np.mean(v)) for v in per]
-        lo_hi = [ci(v) for v in per]
-        a.plot(steps, mean, "-o", color=colors[m], label=f"{m} ({len(per[0])} seeds)", ms=4)
-        if len(per[0]) >= 2:
-            a.fill_between(steps, [x[0] for x in lo_hi], [x[1] for x in lo_hi], color=colors[m], alpha=0.15)
+        rows = s["over_training"][m]
+        steps = [row["env_steps"] for row in rows]
+        for ax, key in ((a, "success_rate"), (c, "pi0_calls_per_episode")):
+            seeds = len(rows[0][key]["seeds"])
+            ax.plot(steps, [row[key]["mean"] for row in rows], "-o", color=colors[m], label=f"{m} ({seeds} seeds)", ms=4)
+            if seeds >= 2:
+                ax.fill_between(steps, [row[key]["ci"][0] for row in rows], [row[key]["ci"][1] for row in rows],
+                                color=colors[m], alpha=0.15)
         t = s["table"][m]
         b.scatter(t["pi0_calls_per_episode"]["seeds"], t["success_rate"]["seeds"], color=colors[m], alpha=0.35, s=18)
         xe = np.abs(np.array(t["pi0_calls_per_episode"]["ci"]) - t["pi0_calls_per_episode"]["mean"])[:, None]
@@ -307,8 +320,12 @@ def _plot_figure5(recs: list[dict[str, Any]], methods: list[str], s: dict[str, A
     a.set_title("(a) success over training (mean, 95% bootstrap CI over seeds)")
     b.set_xlabel("pi0 calls per episode (final checkpoint)")
     b.set_title("(b) success vs base-policy queries")
-    a.legend(fontsize=8)
-    b.legend(fontsize=8)
+    c.set_xlabel("env steps")
+    c.set_ylabel("pi0 calls per episode (10 rollouts)")
+    c.set_title("(c) base-policy queries over training")
+    c.grid(alpha=0.3)
+    for ax in (a, b, c):
+        ax.legend(fontsize=8)
     fig.suptitle(f"LIBERO libero_90 task 57, small pi0 base; {s['budget_note'].split(';')[0]}", fontsize=9)
     fig.tight_layout()
     fig.savefig(RESULTS / "vla_fig5.png", dpi=110)
@@ -428,9 +445,22 @@ def _write_note(s: dict[str, Any]) -> None:
                    f"{_cell(t, 'chunk_length_within_episode_std', 1)} | {t['chunk_length_min']['mean']:.0f}-"
                    f"{t['chunk_length_max']['mean']:.0f} | {_cell(t, 'episode_length', 0)} |")
     out += ["", "Mean [95% bootstrap CI over seeds]; per-seed values in `vla_summary.json`.", "",
-            "## Against the paper", ""] + _reading(s) + [
-            "", "Plots: `vla_fig5.png` (figure 5: success over training; success against pi0 calls per episode), "
-            "`vla_chunk_length.png` (L within episodes, distribution of L).", ""]
+            "## Over training", "",
+            "Success / pi0 calls per episode / mean L at every checkpoint (mean over seeds).", "",
+            "| env steps (mean) | " + " | ".join(s["methods"]) + " |", "|---|" + "---|" * len(s["methods"])]
+    depth = max(len(rows) for rows in s["over_training"].values())
+    for i in range(depth):
+        cells = []
+        for m in s["methods"]:
+            rows = s["over_training"][m]
+            row = rows[i] if i < len(rows) else None
+            cells.append(f"{row['success_rate']['mean']:.2f} / {row['pi0_calls_per_episode']['mean']:.1f} / "
+                         f"{row['chunk_length_mean']['mean']:.1f}" if row else "")
+        steps = next(rows[i]["env_steps"] for rows in s["over_training"].values() if i < len(rows))
+        out.append(f"| {steps:,.0f} | " + " | ".join(cells) + " |")
+    out += ["", "## Against the paper", ""] + _reading(s) + [
+            "", "Plots: `vla_fig5.png` (figure 5: success over training; success against pi0 calls per episode; "
+            "pi0 calls per episode over training), `vla_chunk_length.png` (L within episodes, distribution of L).", ""]
     (RESULTS / "vla_study.md").write_text("\n".join(out))
 
 

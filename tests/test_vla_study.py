@@ -85,11 +85,17 @@ def test_aggregate_builds_table_tests_and_figures(results):
     assert "TARC c=20 vs DSRL QF=32" in s["comparisons"]
     assert s["budgets"] == {"TARC K=0.03": 0.03} and s["final_lambda"]["TARC K=0.03"] == [20.0, 21.0, 22.0]
     assert s["budget_note"].startswith("2,000 env steps per run = 2% of DSRL's")
+    ot = s["over_training"]["DSRL QF=20"]  # every checkpoint, in order, over seeds
+    assert [row["env_steps"] for row in ot] == [1000, 2000]
+    assert ot[0]["success_rate"]["seeds"] == [0.3, 0.2, 0.3] and ot[1]["success_rate"]["mean"] == pytest.approx(0.6)
+    assert ot[1]["pi0_calls_per_episode"]["mean"] == 6 and s["over_training"]["TARC c=20"][0]["chunk_length_mean"]["mean"] \
+        == pytest.approx(80 / 3)
     for f in ("vla_summary.json", "vla_study.md", "vla_fig5.png", "vla_chunk_length.png"):
         assert (results / f).stat().st_size > 0, f
     md = (results / "vla_study.md").read_text()
     assert "| TARC c=20 | 3 | 0.67" in md and "pi0 calls per episode: 50% fewer" in md and "p = 0.100" in md
     assert "lambda ended at 20.0, 21.0, 22.0" in md
+    assert "| 1,000 | 0.27 / 6.0 / 20.0 | 0.13 / 4.0 / 32.0 |" in md  # over training: QF=20, QF=32, ...
     assert "/somewhere/on/this/machine" not in (results / "vla_summary.json").read_text()
 
 
