@@ -477,8 +477,8 @@ def main(argv: list[str] | None = None) -> None:
     for name in ("run", "worker"):
         r = sub.add_parser(name, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         r.add_argument("--base", required=True, help="pi0 base folder (e.g. from `tarc-vla pretrain`) or Hub id")
-        r.add_argument("--steps", type=int, default=12_000, help=f"env steps per run (DSRL: ~{DSRL_STEPS:,})")
-        r.add_argument("--eval-every", type=int, default=3_000, help="env steps between evaluated checkpoints")
+        r.add_argument("--steps", type=int, default=10_000, help=f"env steps per run (DSRL: ~{DSRL_STEPS:,}; the committed study: 10,000)")
+        r.add_argument("--eval-every", type=int, default=2_500, help="env steps between evaluated checkpoints")
         r.add_argument("--eval-episodes", type=int, default=10, help="rollouts per checkpoint (paper: 10)")
         r.add_argument("--utd", type=int, default=20, help="SAC gradient steps per decision (DSRL: 20)")
         r.add_argument("--batch-size", type=int, default=256, help="SAC batch (DSRL: 256)")
@@ -486,7 +486,7 @@ def main(argv: list[str] | None = None) -> None:
         r.add_argument("--encoder", default="prefix", choices=["prefix", "cnn"],
                        help="steering observation: pi0's prefix features + MLP (the paper's lightweight MLP) or the 64x64 CNN")
         r.add_argument("--task", type=int, default=57)
-        r.add_argument("--seeds", type=_seeds, default=[0, 1, 2], help="training seeds (comma list)")
+        r.add_argument("--seeds", type=_seeds, default=[0, 1, 2, 3, 4], help="training seeds (comma list; the paper: 5)")
         r.add_argument("--only", default=None, help="comma list of run stems, e.g. TARC-c20,DSRL-QF20")
         r.add_argument("--work", default=DEFAULT_WORK, help="run folders with checkpoints (not committed)")
         if name == "run":
