@@ -1,0 +1,162 @@
+"""Why the VLA study's steering learns what it learns: the training signals of every run.
+
+    python -m benchmarks.vla_diagnostics [--work ~/.cache/tarc/vla_study]
+
+Reads each committed run of ``benchmarks.vla_study`` (``results/vla_runs/<run>.json``) and the
+TensorBoard log its trainer wrote in the study's work folder, and reports per run and per method:
+
+* the learning signal: training episodes and how many succeeded (sparse reward: SAC sees success
+  only through these);
+* the critic: the mean Q of its training batches against the value a never-succeeding policy has
+  at the run's final chunk length (the fixed point the TD targets move towards while nothing
+  succeeds; a timeout is not terminal, so it is the infinite-horizon sum, see :func:`failure_value`);
+  ``q_fraction`` near 1 means the critic has converged, near 0 that it is still in its transient;
+* the chunk length chosen in training episodes (first and last episodes), the SAC temperature and
+  the policy entropy at the end.
+
+Writes ``results/vla_diagnostics.json`` and ``results/vla_diagnostics.png``. The work folder is not
+committed, so this runs where the study ran.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from benchmarks.study import ci, write_json
+from benchmarks.vla_study import DEFAULT_WORK, METHODS, RESULTS, RUNS
+
+TAIL = 20  # logged points averaged for an end-of-training value
+
+
+def failure_value(gamma: float, length: float, cost: float, reward: str) -> float:
+    """Value of holding chunks of ``length`` forever without success (the timeout bootstraps).
+
+    ``reward="step"`` (TARC, eq. 3): each decision earns -sum_{j<L} gamma^j - c and is discounted
+    by gamma^L, so V = -1 / (1 - gamma) - c / (1 - gamma^L). ``reward="query"`` (DSRL): -1 - c per
+    query, V = -(1 + c) / (1 - gamma^L).
+    """
+    g_l = gamma**length
+    if reward == "step":
+        return -1.0 / (1.0 - gamma) - cost / (1.0 - g_l)
+    return -(1.0 + cost) / (1.0 - g_l)
+
+
+def _scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(logdir), size_guidance={"scalars": 0})  # 0: keep every point
+    ea.Reload()  # a resumed run's purge step drops the redone part (purge_orphaned_data)
+    return {tag: [(e.step, e.value) for e in ea.Scalars(tag)] for tag in ea.Tags()["scalars"]}
+
+
+def _tail(points: list[tuple[int, float]], n: int = TAIL) -> float:
+    import numpy as np
+
+    return float(np.mean([v for _, v in points[-n:]])) if points else float("nan")
+
+
+def run_diagnostics(rec: dict[str, Any], logdir: Path) -> dict[str, Any]:
+    """One run's training signals (see the module doc) from its record and its TensorBoard log."""
+    import numpy as np
+
+    sc = _scalars(logdir)
+    cfg = rec["config"]
+    success = [v for _, v in sc.get("train/success", [])]
+    lengths = [v for _, v in sc.get("train/chunk_length_mean", [])]
+    reward = "query" if cfg["dsrl"] else "step"
+    cost = rec["train"]["final_cost"]
+    final_l = float(np.mean(lengths[-5:])) if lengths else float(cfg["qf"] or 20)
+    fixed = failure_value(cfg["sac"]["gamma"], final_l, cost, reward)
+    q = _tail(sc.get("sac/q", []))
+    return {
+        "name": rec["name"], "method": rec["method"], "seed": rec["seed"],
+        "train_episodes": len(success), "train_successes": int(sum(success)),
+        "train_success_rate": float(np.mean(success)) if success else float("nan"),
+        "train_chunk_length_first_episodes": float(np.mean(lengths[:5])) if lengths else float("nan"),
+        "train_chunk_length_last_episodes": final_l,
+        "q_final": q, "failure_value": fixed, "q_fraction": q / fixed,
+        "alpha_final": _tail(sc.get("sac/alpha", [])), "entropy_final": _tail(sc.get("sac/entropy", [])),
+        "reward": reward, "cost_final": cost,
+        "curves": {"q": sc.get("sac/q", []), "success": sc.get("train/success", []),
+                   "chunk_length": sc.get("train/chunk_length_mean", [])},
+    }
+
+
+def diagnose(work: Path) -> dict[str, Any]:
+    recs = [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
+    runs = [run_diagnostics(r, work / r["name"] / "tensorboard") for r in recs if (work / r["name"] / "tensorboard").is_dir()]
+    if not runs:
+        raise SystemExit(f"vla_diagnostics: no run of {RUNS} has a TensorBoard log under {work}; "
+                         "run it where `python -m benchmarks.vla_study run` ran (or pass --work)")
+    keys = ("train_episodes", "train_successes", "train_success_rate", "train_chunk_length_first_episodes",
+            "train_chunk_length_last_episodes", "q_final", "failure_value", "q_fraction", "alpha_final", "entropy_final")
+    methods = [m for m, _, _ in METHODS if any(r["method"] == m for r in runs)]
+    per_method = {}
+    for m in methods:
+        rs = [r for r in runs if r["method"] == m]
+        per_method[m] = {k: {"mean": float(sum(r[k] for r in rs) / len(rs)), "ci": list(ci([r[k] for r in rs])),
+                             "seeds": [r[k] for r in rs]} for k in keys}
+    out = {"methods": per_method, "runs": [{k: v for k, v in r.items() if k != "curves"} for r in runs]}
+    write_json(RESULTS / "vla_diagnostics.json", out)
+    _plot(runs, methods)
+    return out
+
+
+def _plot(runs: list[dict[str, Any]], methods: list[str]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    colors = dict(zip([m for m, _, _ in METHODS], ("tab:blue", "tab:cyan", "tab:red", "tab:orange")))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(18, 4.4))
+    for r in runs:
+        col = colors[r["method"]]
+        label = r["method"] if r["seed"] == min(x["seed"] for x in runs if x["method"] == r["method"]) else None
+        q = r["curves"]["q"]
+        if q:
+            a.plot([s for s, _ in q], [v / r["failure_value"] for _, v in q], color=col, alpha=0.6, lw=1, label=label)
+        s = r["curves"]["success"]
+        if s:
+            b.step([x for x, _ in s], np.cumsum([v for _, v in s]), where="post", color=col, alpha=0.6, lw=1, label=label)
+        if r["method"].startswith("TARC") and r["curves"]["chunk_length"]:
+            L = r["curves"]["chunk_length"]
+            c.plot([x for x, _ in L], [v for _, v in L], "-o", ms=2, color=col, alpha=0.6, lw=1, label=label)
+    a.axhline(1.0, color="gray", ls="--", lw=1)
+    a.set_title("(a) critic: batch mean Q / value of never succeeding")
+    a.set_ylabel("fraction of the fixed point (1 = converged)")
+    b.set_title("(b) learning signal: successful training episodes")
+    b.set_ylabel("cumulative successes")
+    c.set_title("(c) TARC: mean chunk length of each training episode")
+    c.set_ylabel("L")
+    for ax in (a, b, c):
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "vla_diagnostics.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.vla_diagnostics", description=__doc__.split("\n\n")[0])
+    p.add_argument("--work", default=DEFAULT_WORK, help="the study's work folder (run folders with TensorBoard logs)")
+    args = p.parse_args(argv)
+    work = Path(args.work).expanduser()
+    if not work.is_dir():
+        p.error(f"--work folder {args.work} does not exist")
+    out = diagnose(work)
+    for m, d in out["methods"].items():
+        print(f"{m:12s} train successes {d['train_successes']['mean']:.1f}/{d['train_episodes']['mean']:.1f} episodes, "
+              f"Q {d['q_final']['mean']:.0f} vs never-succeeding {d['failure_value']['mean']:.0f} "
+              f"(fraction {d['q_fraction']['mean']:.2f}), L first/last episodes "
+              f"{d['train_chunk_length_first_episodes']['mean']:.1f}/{d['train_chunk_length_last_episodes']['mean']:.1f}, "
+              f"alpha {d['alpha_final']['mean']:.2f}")
+
+
+if __name__ == "__main__":
+    main()

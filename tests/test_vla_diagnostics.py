@@ -1,0 +1,64 @@
+"""VLA study diagnostics: the never-succeeding value and the per-run read-out of a TensorBoard log
+written here with the trainer's tags."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from benchmarks import vla_diagnostics, vla_study
+
+
+@pytest.mark.parametrize("reward, cost, length", [("step", 20.0, 20), ("step", 5.0, 7), ("query", 0.0, 20), ("query", 2.0, 32)])
+def test_failure_value_is_the_infinite_sum_of_decision_rewards(reward, cost, length):
+    gamma, total, disc = 0.999, 0.0, 1.0
+    for _ in range(20_000):  # decisions; gamma^(20000 L) is negligible
+        r = -sum(gamma**j for j in range(length)) - cost if reward == "step" else -1.0 - cost
+        total += disc * r
+        disc *= gamma**length
+    assert vla_diagnostics.failure_value(gamma, length, cost, reward) == pytest.approx(total, rel=1e-6)
+
+
+def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
+    from torch.utils.tensorboard import SummaryWriter
+
+    monkeypatch.setattr(vla_diagnostics, "RESULTS", tmp_path / "results")
+    monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
+    work = tmp_path / "work"
+    rec = {"name": "TARC-c20_s0", "method": "TARC c=20", "seed": 0,
+           "config": {"dsrl": False, "qf": None, "sac": {"gamma": 0.999}}, "train": {"final_cost": 20.0}}
+    vla_study.write_json(tmp_path / "runs" / "TARC-c20_s0.json", rec)
+    vla_study.write_json(tmp_path / "runs" / "DSRL-QF20_s0.json", {**rec, "name": "DSRL-QF20_s0"})  # no log: skipped
+    w = SummaryWriter(str(work / "TARC-c20_s0" / "tensorboard"))
+    for i, (succ, L) in enumerate([(0, 30), (1, 28), (0, 20), (0, 10), (1, 10), (0, 10), (0, 10)]):
+        w.add_scalar("train/success", succ, 100 * (i + 1))
+        w.add_scalar("train/chunk_length_mean", L, 100 * (i + 1))
+    for step in range(1, 31):
+        w.add_scalar("sac/q", -10.0 * step, 25 * step)
+        w.add_scalar("sac/alpha", 0.5, 25 * step)
+        w.add_scalar("sac/entropy", -3.0, 25 * step)
+    w.close()
+    out = vla_diagnostics.diagnose(work)
+    r, = out["runs"]
+    assert r["train_episodes"] == 7 and r["train_successes"] == 2
+    assert r["train_chunk_length_first_episodes"] == pytest.approx(19.6)
+    assert r["train_chunk_length_last_episodes"] == pytest.approx(12.0)  # the last 5 episodes
+    assert r["q_final"] == pytest.approx(-10.0 * (11 + 30) / 2)  # mean of the last 20 logged points
+    fixed = vla_diagnostics.failure_value(0.999, 12.0, 20.0, "step")
+    assert r["failure_value"] == pytest.approx(fixed) and r["q_fraction"] == pytest.approx(r["q_final"] / fixed)
+    assert r["alpha_final"] == 0.5 and r["entropy_final"] == -3.0
+    assert list(out["methods"]) == ["TARC c=20"] and out["methods"]["TARC c=20"]["train_successes"]["seeds"] == [2]
+    saved = json.loads((tmp_path / "results" / "vla_diagnostics.json").read_text())
+    assert saved["runs"][0]["train_successes"] == 2 and "curves" not in saved["runs"][0]
+    assert (tmp_path / "results" / "vla_diagnostics.png").stat().st_size > 0
+
+
+def test_without_logs_it_says_where_to_run(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
+    with pytest.raises(SystemExit) as exc:
+        vla_diagnostics.main(["--work", str(tmp_path / "nowhere")])
+    assert exc.value.code == 2 and "--work folder" in capsys.readouterr().err
+    (tmp_path / "work").mkdir()
+    with pytest.raises(SystemExit, match="has a TensorBoard log under"):
+        vla_diagnostics.main(["--work", str(tmp_path / "work")])
