@@ -20,6 +20,7 @@ chunk length mean/std/min/max overall and within episodes). ``run`` walks the pl
 method first, then seed 1, ...), two runs at a time, one torch thread each; each finished run
 writes ``benchmarks/results/vla_runs/<run>.json`` and runs with a JSON are skipped, so a killed
 study resumes (an interrupted run continues from its newest checkpoint in ``--work``).
+``benchmarks.vla_diagnostics`` reads the runs' training logs there (learning signal, critic, L).
 """
 
 from __future__ import annotations
