@@ -12,7 +12,12 @@ TensorBoard log its trainer wrote in the study's work folder, and reports per ru
   succeeds; a timeout is not terminal, so it is the infinite-horizon sum, see :func:`failure_value`);
   ``q_fraction`` near 1 means the critic has converged, near 0 that it is still in its transient;
 * the chunk length chosen in training episodes (first and last episodes), the SAC temperature and
-  the policy entropy at the end.
+  the policy entropy at the end;
+* for TARC's per-step reward, the break-even value ``-1 / (1 - gamma)``: with a critic that does not
+  yet tell states apart, ``Q(s, L) = -sum_{j<L} gamma^j - c + gamma^L V`` gives
+  ``Q(s, L + 1) - Q(s, L) = gamma^L (-1 - (1 - gamma) V)``, so one more held step costs more than it
+  saves in bootstrapped query costs until ``V`` is below ``-1 / (1 - gamma)`` (-1000 at gamma =
+  0.999): a critic above it pushes the actor towards short holds whatever c is (:func:`hold_gain`).
 
 Writes ``results/vla_diagnostics.json`` and ``results/vla_diagnostics.png``. The work folder is not
 committed, so this runs where the study ran.
@@ -42,6 +47,13 @@ def failure_value(gamma: float, length: float, cost: float, reward: str) -> floa
     if reward == "step":
         return -1.0 / (1.0 - gamma) - cost / (1.0 - g_l)
     return -(1.0 + cost) / (1.0 - g_l)
+
+
+def hold_gain(gamma: float, length: int, cost: float, value: float) -> float:
+    """``Q(s, L + 1) - Q(s, L)`` under a critic with the same value ``value`` in every state (eq. 3 reward)."""
+    def q(n: int) -> float:
+        return -sum(gamma**j for j in range(n)) - cost + gamma**n * value
+    return q(length + 1) - q(length)
 
 
 def _scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
@@ -78,6 +90,8 @@ def run_diagnostics(rec: dict[str, Any], logdir: Path) -> dict[str, Any]:
         "train_chunk_length_first_episodes": float(np.mean(lengths[:5])) if lengths else float("nan"),
         "train_chunk_length_last_episodes": final_l,
         "q_final": q, "failure_value": fixed, "q_fraction": q / fixed,
+        "q_break_even": -1.0 / (1.0 - cfg["sac"]["gamma"]) if reward == "step" else None,
+        "hold_gain_final": hold_gain(cfg["sac"]["gamma"], round(final_l), cost, q) if reward == "step" else None,
         "alpha_final": _tail(sc.get("sac/alpha", [])), "entropy_final": _tail(sc.get("sac/entropy", [])),
         "reward": reward, "cost_final": cost,
         "curves": {"q": sc.get("sac/q", []), "success": sc.get("train/success", []),
@@ -156,6 +170,10 @@ def main(argv: list[str] | None = None) -> None:
               f"(fraction {d['q_fraction']['mean']:.2f}), L first/last episodes "
               f"{d['train_chunk_length_first_episodes']['mean']:.1f}/{d['train_chunk_length_last_episodes']['mean']:.1f}, "
               f"alpha {d['alpha_final']['mean']:.2f}")
+    for r in (r for r in out["runs"] if r["q_break_even"] is not None):
+        side = "below (long holds pay)" if r["q_final"] < r["q_break_even"] else "above (short holds look cheaper)"
+        print(f"  {r['name']}: Q {r['q_final']:.0f}, {side} the break-even {r['q_break_even']:.0f}; "
+              f"Q(L+1) - Q(L) at L = {r['train_chunk_length_last_episodes']:.0f}: {r['hold_gain_final']:+.2f}")
 
 
 if __name__ == "__main__":

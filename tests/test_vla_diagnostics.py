@@ -20,6 +20,13 @@ def test_failure_value_is_the_infinite_sum_of_decision_rewards(reward, cost, len
     assert vla_diagnostics.failure_value(gamma, length, cost, reward) == pytest.approx(total, rel=1e-6)
 
 
+@pytest.mark.parametrize("length", [5, 20, 49])
+def test_longer_holds_pay_only_below_the_break_even_value(length):
+    gamma, cost = 0.999, 20.0
+    assert vla_diagnostics.hold_gain(gamma, length, cost, -999.0) < 0 < vla_diagnostics.hold_gain(gamma, length, cost, -1001.0)
+    assert vla_diagnostics.hold_gain(gamma, length, cost, -1000.0) == pytest.approx(0.0, abs=1e-9)
+
+
 def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     from torch.utils.tensorboard import SummaryWriter
 
@@ -48,6 +55,9 @@ def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     fixed = vla_diagnostics.failure_value(0.999, 12.0, 20.0, "step")
     assert r["failure_value"] == pytest.approx(fixed) and r["q_fraction"] == pytest.approx(r["q_final"] / fixed)
     assert r["alpha_final"] == 0.5 and r["entropy_final"] == -3.0
+    assert r["q_break_even"] == pytest.approx(-1000.0)  # TARC's per-step reward at gamma = 0.999
+    assert r["hold_gain_final"] == pytest.approx(vla_diagnostics.hold_gain(0.999, 12, 20.0, r["q_final"]))
+    assert r["hold_gain_final"] < 0  # Q = -205 is above the break-even: the critic favours shorter holds
     assert list(out["methods"]) == ["TARC c=20"] and out["methods"]["TARC c=20"]["train_successes"]["seeds"] == [2]
     saved = json.loads((tmp_path / "results" / "vla_diagnostics.json").read_text())
     assert saved["runs"][0]["train_successes"] == 2 and "curves" not in saved["runs"][0]
