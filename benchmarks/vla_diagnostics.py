@@ -17,7 +17,10 @@ TensorBoard log its trainer wrote in the study's work folder, and reports per ru
   yet tell states apart, ``Q(s, L) = -sum_{j<L} gamma^j - c + gamma^L V`` gives
   ``Q(s, L + 1) - Q(s, L) = gamma^L (-1 - (1 - gamma) V)``, so one more held step costs more than it
   saves in bootstrapped query costs until ``V`` is below ``-1 / (1 - gamma)`` (-1000 at gamma =
-  0.999): a critic above it pushes the actor towards short holds whatever c is (:func:`hold_gain`).
+  0.999): a critic above it pushes the actor towards short holds whatever c is (:func:`hold_gain`);
+* for TARC runs, the trained critic itself (:func:`critic_by_length`): at the last decisions in the
+  final checkpoint's replay, Q with the chunk length set to each L in [l_min, l_max] and the steering
+  noise as taken, and the L the actor picks there.
 
 Writes ``results/vla_diagnostics.json`` and ``results/vla_diagnostics.png``. The work folder is not
 committed, so this runs where the study ran.
@@ -56,6 +59,41 @@ def hold_gain(gamma: float, length: int, cost: float, value: float) -> float:
     return q(length + 1) - q(length)
 
 
+def critic_by_length(run_dir: Path, states: int = 512, step: int = 5) -> dict[str, Any] | None:
+    """The final checkpoint's critic against L (mean over the replay's last ``states`` decisions).
+
+    Every L from ``l_min`` to ``l_max`` in steps of ``step`` (and ``l_max``) replaces the L coordinate
+    of the stored steering action; returns the mean Q per L, its argmax and the actor's mean L at
+    the same states, or None for a fixed-L run or a run without a checkpoint.
+    """
+    import torch
+    from safetensors.torch import load_file
+
+    from tarc_vla.checkpoint import latest_checkpoint
+    from tarc_vla.modeling_tarc import TarcPolicy, length_to_unit
+
+    ck = latest_checkpoint(run_dir)
+    if ck is None:
+        return None
+    policy = TarcPolicy.from_pretrained(str(ck / "pretrained_model"), local_files_only=True).eval()
+    cfg = policy.config
+    if not cfg.adaptive:
+        return None
+    rb = load_file(str(ck / "training_state" / "replay.safetensors"))
+    obs = {k[len("obs."):]: v[-states:] for k, v in rb.items() if k.startswith("obs.")}
+    actions = rb["action"][-states:]
+    lengths = sorted({*range(cfg.l_min, cfg.l_max + 1, step), cfg.l_max})
+    q = []
+    with torch.no_grad():
+        for L in lengths:
+            a = actions.clone()
+            a[:, -1] = length_to_unit(torch.tensor(L), cfg.l_min, cfg.l_max)
+            q.append(float(policy.critic(obs, a).mean()))  # mean over the ensemble and the states
+        actor_l = float(policy.decide(obs).lengths.float().mean())
+    return {"states": int(actions.shape[0]), "lengths": lengths, "q": q,
+            "argmax_length": lengths[max(range(len(q)), key=q.__getitem__)], "actor_length_mean": actor_l}
+
+
 def _scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -70,11 +108,12 @@ def _tail(points: list[tuple[int, float]], n: int = TAIL) -> float:
     return float(np.mean([v for _, v in points[-n:]])) if points else float("nan")
 
 
-def run_diagnostics(rec: dict[str, Any], logdir: Path) -> dict[str, Any]:
-    """One run's training signals (see the module doc) from its record and its TensorBoard log."""
+def run_diagnostics(rec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    """One run's training signals (see the module doc) from its record, its TensorBoard log and its
+    final checkpoint in ``run_dir``."""
     import numpy as np
 
-    sc = _scalars(logdir)
+    sc = _scalars(run_dir / "tensorboard")
     cfg = rec["config"]
     success = [v for _, v in sc.get("train/success", [])]
     lengths = [v for _, v in sc.get("train/chunk_length_mean", [])]
@@ -93,6 +132,7 @@ def run_diagnostics(rec: dict[str, Any], logdir: Path) -> dict[str, Any]:
         "q_break_even": -1.0 / (1.0 - cfg["sac"]["gamma"]) if reward == "step" else None,
         "hold_gain_final": hold_gain(cfg["sac"]["gamma"], round(final_l), cost, q) if reward == "step" else None,
         "alpha_final": _tail(sc.get("sac/alpha", [])), "entropy_final": _tail(sc.get("sac/entropy", [])),
+        "critic_by_length": critic_by_length(run_dir),
         "reward": reward, "cost_final": cost,
         "curves": {"q": sc.get("sac/q", []), "success": sc.get("train/success", []),
                    "chunk_length": sc.get("train/chunk_length_mean", [])},
@@ -101,7 +141,7 @@ def run_diagnostics(rec: dict[str, Any], logdir: Path) -> dict[str, Any]:
 
 def diagnose(work: Path) -> dict[str, Any]:
     recs = [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
-    runs = [run_diagnostics(r, work / r["name"] / "tensorboard") for r in recs if (work / r["name"] / "tensorboard").is_dir()]
+    runs = [run_diagnostics(r, work / r["name"]) for r in recs if (work / r["name"] / "tensorboard").is_dir()]
     if not runs:
         raise SystemExit(f"vla_diagnostics: no run of {RUNS} has a TensorBoard log under {work}; "
                          "run it where `python -m benchmarks.vla_study run` ran (or pass --work)")
@@ -127,7 +167,7 @@ def _plot(runs: list[dict[str, Any]], methods: list[str]) -> None:
     import numpy as np
 
     colors = dict(zip([m for m, _, _ in METHODS], ("tab:blue", "tab:cyan", "tab:red", "tab:orange")))
-    fig, (a, b, c) = plt.subplots(1, 3, figsize=(18, 4.4))
+    fig, (a, b, c, d) = plt.subplots(1, 4, figsize=(24, 4.4))
     for r in runs:
         col = colors[r["method"]]
         label = r["method"] if r["seed"] == min(x["seed"] for x in runs if x["method"] == r["method"]) else None
@@ -140,6 +180,10 @@ def _plot(runs: list[dict[str, Any]], methods: list[str]) -> None:
         if r["method"].startswith("TARC") and r["curves"]["chunk_length"]:
             L = r["curves"]["chunk_length"]
             c.plot([x for x, _ in L], [v for _, v in L], "-o", ms=2, color=col, alpha=0.6, lw=1, label=label)
+        cb = r["critic_by_length"]
+        if cb:
+            d.plot(cb["lengths"], [q - cb["q"][0] for q in cb["q"]], "-o", ms=3, color=col, alpha=0.7, lw=1, label=label)
+            d.axvline(cb["actor_length_mean"], color=col, ls=":", lw=1)
     a.axhline(1.0, color="gray", ls="--", lw=1)
     a.set_title("(a) critic: batch mean Q / value of never succeeding")
     a.set_ylabel("fraction of the fixed point (1 = converged)")
@@ -147,10 +191,14 @@ def _plot(runs: list[dict[str, Any]], methods: list[str]) -> None:
     b.set_ylabel("cumulative successes")
     c.set_title("(c) TARC: mean chunk length of each training episode")
     c.set_ylabel("L")
-    for ax in (a, b, c):
-        ax.set_xlabel("env steps")
+    d.set_title("(d) TARC final critic: Q(s, L) - Q(s, l_min) (dotted: actor's mean L)")
+    d.set_xlabel("chunk length L")
+    d.set_ylabel("mean over the last replay decisions")
+    for ax in (a, b, c, d):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
+    for ax in (a, b, c):
+        ax.set_xlabel("env steps")
     fig.tight_layout()
     fig.savefig(RESULTS / "vla_diagnostics.png", dpi=110)
     plt.close(fig)
@@ -170,6 +218,10 @@ def main(argv: list[str] | None = None) -> None:
               f"(fraction {d['q_fraction']['mean']:.2f}), L first/last episodes "
               f"{d['train_chunk_length_first_episodes']['mean']:.1f}/{d['train_chunk_length_last_episodes']['mean']:.1f}, "
               f"alpha {d['alpha_final']['mean']:.2f}")
+    for r in (r for r in out["runs"] if r["critic_by_length"]):
+        cb = r["critic_by_length"]
+        print(f"  {r['name']}: final critic Q at L = {cb['lengths'][0]}..{cb['lengths'][-1]}: {cb['q'][0]:.1f}..{cb['q'][-1]:.1f} "
+              f"(best L {cb['argmax_length']}), actor's L there {cb['actor_length_mean']:.1f}")
     for r in (r for r in out["runs"] if r["q_break_even"] is not None):
         side = "below (long holds pay)" if r["q_final"] < r["q_break_even"] else "above (short holds look cheaper)"
         print(f"  {r['name']}: Q {r['q_final']:.0f}, {side} the break-even {r['q_break_even']:.0f}; "

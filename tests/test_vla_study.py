@@ -119,7 +119,7 @@ def test_bad_input_ends_with_one_line(argv, message, capsys):
 
 
 @pytest.mark.slow
-def test_worker_trains_one_run_records_it_and_skips_it_next_time(results, tmp_path):
+def test_worker_trains_one_run_records_it_and_skips_it_next_time(results, tmp_path, monkeypatch):
     work = tmp_path / "work"
     argv = ["worker", "--base", "tiny", "--steps", "30", "--eval-every", "30", "--eval-episodes", "1", "--utd", "1",
             "--batch-size", "4", "--warmup", "1", "--only", "TARC-c20", "--seeds", "0", "--work", str(work)]
@@ -136,6 +136,16 @@ def test_worker_trains_one_run_records_it_and_skips_it_next_time(results, tmp_pa
     vla_study.main(argv)  # done: skipped
     assert path.stat().st_mtime_ns == mtime
     assert not list((work / "locks").iterdir())
+    # the diagnostics read this run's log and probe its final critic over L
+    from benchmarks import vla_diagnostics
+
+    monkeypatch.setattr(vla_diagnostics, "RUNS", vla_study.RUNS)
+    monkeypatch.setattr(vla_diagnostics, "RESULTS", results)
+    d, = vla_diagnostics.diagnose(work)["runs"]
+    cb = d["critic_by_length"]
+    assert cb["lengths"] == list(range(5, 51, 5)) and len(cb["q"]) == 10 and cb["states"] == rec["train"]["decisions"]
+    assert cb["argmax_length"] in cb["lengths"] and 5 <= cb["actor_length_mean"] <= 50
+    assert d["q_final"] < 0 and (results / "vla_diagnostics.png").is_file()
 
 
 def test_base_provenance_reads_what_the_commands_wrote(tmp_path, monkeypatch):
