@@ -167,7 +167,7 @@ def _plot(runs: list[dict[str, Any]], methods: list[str]) -> None:
     import numpy as np
 
     colors = dict(zip([m for m, _, _ in METHODS], ("tab:blue", "tab:cyan", "tab:red", "tab:orange")))
-    fig, (a, b, c, d) = plt.subplots(1, 4, figsize=(24, 4.4))
+    fig, ((a, b), (c, d)) = plt.subplots(2, 2, figsize=(14, 9))
     for r in runs:
         col = colors[r["method"]]
         label = r["method"] if r["seed"] == min(x["seed"] for x in runs if x["method"] == r["method"]) else None
@@ -191,7 +191,7 @@ def _plot(runs: list[dict[str, Any]], methods: list[str]) -> None:
     b.set_ylabel("cumulative successes")
     c.set_title("(c) TARC: mean chunk length of each training episode")
     c.set_ylabel("L")
-    d.set_title("(d) TARC final critic: Q(s, L) - Q(s, l_min) (dotted: actor's mean L)")
+    d.set_title("(d) TARC final critic: Q(s, L) - Q(s, l_min)\n(dotted: the actor's mean L at the same states)")
     d.set_xlabel("chunk length L")
     d.set_ylabel("mean over the last replay decisions")
     for ax in (a, b, c, d):
