@@ -461,7 +461,9 @@ def _write_note(s: dict[str, Any]) -> None:
         out.append(f"| {steps:,.0f} | " + " | ".join(cells) + " |")
     out += ["", "## Against the paper", ""] + _reading(s) + [
             "", "Plots: `vla_fig5.png` (figure 5: success over training; success against pi0 calls per episode; "
-            "pi0 calls per episode over training), `vla_chunk_length.png` (L within episodes, distribution of L).", ""]
+            "pi0 calls per episode over training), `vla_chunk_length.png` (L within episodes, distribution of L); "
+            "training signals (successful training episodes, the critic against its fixed point and over L): "
+            "`vla_diagnostics.json` / `.png` from `python -m benchmarks.vla_diagnostics`.", ""]
     (RESULTS / "vla_study.md").write_text("\n".join(out))
 
 
