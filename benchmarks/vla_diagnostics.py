@@ -196,7 +196,8 @@ def _plot(runs: list[dict[str, Any]], methods: list[str]) -> None:
     d.set_ylabel("mean over the last replay decisions")
     for ax in (a, b, c, d):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     for ax in (a, b, c):
         ax.set_xlabel("env steps")
     fig.tight_layout()

@@ -240,12 +240,21 @@ def aggregate(args) -> dict[str, Any]:
     if "DSRL QF=32" in table:
         for m in (m for m in methods if m.startswith("TARC")):
             comparisons[f"{m} vs DSRL QF=32"] = versus(m, "DSRL QF=32", ("success_rate", "pi0_calls_per_episode"))
+    ot = {m: over_training([r for r in recs if r["method"] == m]) for m in methods}
+    by_checkpoint = {}  # every checkpoint index, so the read-out does not pick one
+    if BASELINE in ot:
+        for m in (m for m in methods if m.startswith("TARC")):
+            by_checkpoint[f"{m} vs {BASELINE}"] = [
+                {"env_steps": row["env_steps"],
+                 "success_rate": compare(row["success_rate"]["seeds"], base["success_rate"]["seeds"]),
+                 "pi0_call_reduction": 1.0 - row["pi0_calls_per_episode"]["mean"] / base["pi0_calls_per_episode"]["mean"]}
+                for row, base in zip(ot[m], ot[BASELINE])]
     steps = sorted({r["config"]["steps"] for r in recs})
     wall = [r["train"]["wall_time_s"] for r in recs]
     bases = sorted({json.dumps(r["base"], sort_keys=True) for r in recs})
     summary = {
         "methods": methods, "table": table, "comparisons": comparisons, "runs": len(recs),
-        "over_training": {m: over_training([r for r in recs if r["method"] == m]) for m in methods},
+        "over_training": ot, "comparisons_by_checkpoint": by_checkpoint,
         "seeds": {m: sorted(r["seed"] for r in recs if r["method"] == m) for m in methods},
         "steps_per_run": steps, "dsrl_steps": DSRL_STEPS,
         "budget_note": (f"{', '.join(f'{s:,}' for s in steps)} env steps per run = {steps[0] / DSRL_STEPS:.0%} of DSRL's "
@@ -459,6 +468,14 @@ def _write_note(s: dict[str, Any]) -> None:
                          f"{row['chunk_length_mean']['mean']:.1f}" if row else "")
         steps = next(rows[i]["env_steps"] for rows in s["over_training"].values() if i < len(rows))
         out.append(f"| {steps:,.0f} | " + " | ".join(cells) + " |")
+    for name, rows in s["comparisons_by_checkpoint"].items():
+        out += ["", f"{name} at each checkpoint: success delta [bootstrap CI], permutation p; pi0 calls per episode.", "",
+                "| env steps (mean) | success delta | permutation p | pi0 calls |", "|---|---|---|---|"]
+        for row in rows:
+            su = row["success_rate"]
+            cells = (f"{su['delta']:+.2f} [{su['delta_ci'][0]:+.2f}, {su['delta_ci'][1]:+.2f}] | {su['permutation_p']:.3f}"
+                     if "delta" in su else "n/a | n/a")
+            out.append(f"| {row['env_steps']:,.0f} | {cells} | {_fewer(row['pi0_call_reduction'])} |")
     out += ["", "## Against the paper", ""] + _reading(s) + [
             "", "Plots: `vla_fig5.png` (figure 5: success over training; success against pi0 calls per episode; "
             "pi0 calls per episode over training), `vla_chunk_length.png` (L within episodes, distribution of L); "

@@ -96,6 +96,9 @@ def test_aggregate_builds_table_tests_and_figures(results):
     assert "| TARC c=20 | 3 | 0.67" in md and "pi0 calls per episode: 50% fewer" in md and "p = 0.100" in md
     assert "lambda ended at 20.0, 21.0, 22.0" in md
     assert "| 1,000 | 0.27 / 6.0 / 20.0 | 0.13 / 4.0 / 32.0 |" in md  # over training: QF=20, QF=32, ...
+    first, last = s["comparisons_by_checkpoint"]["TARC c=20 vs DSRL QF=20"]
+    assert first["success_rate"]["delta"] == pytest.approx(0.3 - 0.8 / 3) and last["pi0_call_reduction"] == pytest.approx(0.5)
+    assert f"| 2,000 | {last['success_rate']['delta']:+.2f} [" in md and "| 50% fewer |" in md
     assert "/somewhere/on/this/machine" not in (results / "vla_summary.json").read_text()
 
 
