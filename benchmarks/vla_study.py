@@ -191,6 +191,9 @@ def _run_metrics(rec: dict[str, Any]) -> dict[str, float]:
             "success_rate_all_checkpoints": float(np.mean([c["success_rate"] for c in rec["checkpoints"]]))}
 
 
+CURVES = ("success_rate", "pi0_calls_per_episode", "chunk_length_mean")  # the metrics followed over training
+
+
 def over_training(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One method's checkpoints in order: env steps (mean over seeds) and, for success, pi0 calls per
     episode and mean L, the mean, bootstrap CI and per-seed values (checkpoints all seeds have)."""
@@ -207,7 +210,6 @@ def over_training(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-CURVES = ("success_rate", "pi0_calls_per_episode", "chunk_length_mean")
 METRICS = ("success_rate", "success_rate_all_checkpoints", "pi0_calls_per_episode", "queries_per_100_steps", "chunk_length_mean",
            "chunk_length_std", "chunk_length_min", "chunk_length_max", "chunk_length_within_episode_std",
            "chunk_length_within_episode_range", "episode_length")

@@ -251,7 +251,7 @@ class Trainer:
         self.episodes = 0
         self.next_eval = cfg.eval_every
         self.history: list[dict] = []
-        self.wall_time_s = 0.0  # training wall-clock up to the newest checkpoint, over all sessions
+        self.wall_time_s = 0.0  # training wall-clock, evaluations included, summed over sessions (saved per checkpoint)
         self.unevaluated: Path | None = None  # a restored checkpoint whose evaluation was cut
         if self.resume_from is not None:
             self._load(self.resume_from)
