@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import ci, compare, dispatch, fmt, spawn_workers, work_through, write_json
+from benchmarks.study import compare, dispatch, fmt, seed_summary, spawn_workers, work_through, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "rccar_runs"
@@ -176,8 +176,7 @@ def _method_stats(main: list[dict[str, Any]], key: str) -> dict[str, Any]:
     main = [r for r in main if key in r]
     methods = [m for m, _ in MAIN if any(r["method"] == m for r in main)]
     per = {m: {k: [r[key][k] for r in main if r["method"] == m] for k in METRICS} for m in methods}
-    table = {m: {k: {"mean": float(np.mean(v)), "ci": list(ci(v)), "seeds": v} for k, v in per[m].items()}
-             for m in methods}
+    table = {m: {k: seed_summary(v) for k, v in per[m].items()} for m in methods}
     comparisons: dict[str, Any] = {}
     for t, base in MATCHED.items():
         for b in (base, "PPO-30Hz"):

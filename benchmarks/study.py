@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["claim", "release", "write_json", "spawn_workers", "work_through", "dispatch", "ci", "compare", "fmt"]
+__all__ = ["claim", "release", "write_json", "spawn_workers", "work_through", "dispatch", "ci", "compare", "seed_summary", "fmt"]
 
 
 def claim(work: Path, name: str) -> bool:
@@ -121,6 +121,13 @@ def compare(a: list[float], b: list[float]) -> dict[str, Any]:
     return {"n": [len(a), len(b)], "delta": float(t.diff), "delta_ci": [float(x) for x in bootstrap_ci(a, b)],
             "permutation_p": float(permutation_test(a, b)), "tost_p": float(t.p), "tost_margin": float(t.margin),
             "equivalent": bool(t.equivalent)}
+
+
+def seed_summary(vals: list[float]) -> dict[str, Any]:
+    """Mean, 95 % bootstrap CI and the per-seed values: one cell of a study's table."""
+    import numpy as np
+
+    return {"mean": float(np.mean(vals)), "ci": list(ci(vals)), "seeds": list(vals)}
 
 
 def fmt(x: float | None, d: int = 2) -> str:

@@ -33,7 +33,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import ci, write_json
+from benchmarks.study import seed_summary, write_json
 from benchmarks.vla_study import DEFAULT_WORK, METHODS, RESULTS, RUNS
 
 TAIL = 20  # logged points averaged for an end-of-training value
@@ -151,8 +151,7 @@ def diagnose(work: Path) -> dict[str, Any]:
     per_method = {}
     for m in methods:
         rs = [r for r in runs if r["method"] == m]
-        per_method[m] = {k: {"mean": float(sum(r[k] for r in rs) / len(rs)), "ci": list(ci([r[k] for r in rs])),
-                             "seeds": [r[k] for r in rs]} for k in keys}
+        per_method[m] = {k: seed_summary([r[k] for r in rs]) for k in keys}
     out = {"methods": per_method, "runs": [{k: v for k, v in r.items() if k != "curves"} for r in runs]}
     write_json(RESULTS / "vla_diagnostics.json", out)
     _plot(runs, methods)

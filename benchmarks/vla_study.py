@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import ci, compare, dispatch, fmt, spawn_workers, work_through, write_json
+from benchmarks.study import compare, dispatch, fmt, seed_summary, spawn_workers, work_through, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "vla_runs"
@@ -204,8 +204,7 @@ def over_training(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         per = [episode_metrics(r["checkpoints"][i]) for r in runs]
         row: dict[str, Any] = {"env_steps": float(np.mean([r["checkpoints"][i]["env_steps"] for r in runs]))}
         for k in CURVES:
-            v = [x[k] for x in per]
-            row[k] = {"mean": float(np.mean(v)), "ci": list(ci(v)), "seeds": v}
+            row[k] = seed_summary([x[k] for x in per])
         rows.append(row)
     return rows
 
@@ -223,8 +222,7 @@ def aggregate(args) -> dict[str, Any]:
         raise SystemExit(f"vla_study: no run results in {RUNS}; run `python -m benchmarks.vla_study run --base BASE` first")
     methods = [m for m, _, _ in METHODS if any(r["method"] == m for r in recs)]
     final = {m: [_run_metrics(r) for r in recs if r["method"] == m] for m in methods}
-    table = {m: {k: {"mean": float(np.mean([x[k] for x in final[m]])), "ci": list(ci([x[k] for x in final[m]])),
-                     "seeds": [x[k] for x in final[m]]} for k in METRICS} for m in methods}
+    table = {m: {k: seed_summary([x[k] for x in final[m]]) for k in METRICS} for m in methods}
     def versus(m: str, base: str, keys: tuple[str, ...]) -> dict[str, Any]:
         return {k: compare(table[m][k]["seeds"], table[base][k]["seeds"]) for k in keys}
 
