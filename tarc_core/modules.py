@@ -17,22 +17,8 @@ import torch
 from torch import Tensor, nn
 from torch.distributions import Categorical, Normal
 
+from tarc_core.networks import mlp
 from tarc_core.normalizer import RunningNormalizer
-
-ACTIVATIONS = {"swish": nn.SiLU, "silu": nn.SiLU, "tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
-
-
-def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str) -> nn.Sequential:
-    if activation not in ACTIVATIONS:
-        raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
-    layers: list[nn.Module] = []
-    d = in_dim
-    for h in hidden:
-        layers += [nn.Linear(d, h), ACTIVATIONS[activation]()]
-        d = h
-    layers.append(nn.Linear(d, out_dim))
-    return nn.Sequential(*layers)
-
 
 class ActorCritic(nn.Module):
     """Actor (u mean + duration logits from one trunk, state-independent log std) and critic."""
@@ -45,8 +31,8 @@ class ActorCritic(nn.Module):
         self.critic_obs_dim = critic_obs_dim or obs_dim
         self.asymmetric = critic_obs_dim is not None
         self.actor = mlp(obs_dim, policy_hidden, action_dim + (self.num_durations if self.num_durations > 1 else 0),
-                         activation)
-        self.critic = mlp(self.critic_obs_dim, critic_hidden, 1, activation)
+                         activation=activation)
+        self.critic = mlp(self.critic_obs_dim, critic_hidden, 1, activation=activation)
         self.log_std = nn.Parameter(torch.full((action_dim,), math.log(init_noise_std)))
         self.obs_norm = RunningNormalizer(obs_dim, enabled=normalize_observations)
         self.critic_norm = RunningNormalizer(self.critic_obs_dim, enabled=normalize_observations) \

@@ -50,7 +50,8 @@ import torch
 from torch import Tensor
 
 from tarc_core.lagrangian import DualAscent
-from tarc_core.modules import ACTIVATIONS, ActorCritic
+from tarc_core.modules import ActorCritic
+from tarc_core.networks import ACTIVATIONS
 from tarc_core.smdp import decision_query_ratio, gae
 
 __all__ = ["PPOConfig", "PPORunner", "load_policy", "evaluate_policy", "CHECKPOINT_NAME"]

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from lerobot.policies.pretrained import PreTrainedPolicy
-from tarc_core.sac import EnsembleQ, SquashedNormal, TanhGaussianHead, mlp
+from tarc_core.networks import EnsembleQ, SquashedNormal, TanhGaussianHead, mlp
 
 from .configuration_tarc import TarcConfig
 

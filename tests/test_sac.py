@@ -10,7 +10,8 @@ import torch
 from torch import nn
 
 from tarc_core.replay import ReplayBuffer, Transition
-from tarc_core.sac import SAC, EnsembleQ, SACConfig, SquashedNormal, TanhGaussianHead, mlp
+from tarc_core.networks import EnsembleQ, SquashedNormal, TanhGaussianHead, mlp
+from tarc_core.sac import SAC, SACConfig
 from tarc_core.smdp import td_target
 
 torch.set_num_threads(1)  # tiny nets: threading only adds overhead on the shared CI cores
