@@ -7,9 +7,12 @@ Modules (imported lazily, so ``import tarc_core`` stays light):
     wrappers    time-adaptive wrappers (batched torch envs and gymnasium envs)
     metrics     queries per 1000 steps, control frequency, command travel, returns
     stats       seed-level bootstrap CI, exact permutation test, TOST equivalence
-    ppo         PPO on the semi-Markov problem (runner, checkpoints, evaluation)
+    ppo         PPO on the semi-Markov problem (algorithm, storage, runner, checkpoint)
+    sac         SAC on decision transitions (learner); replay: its replay buffer
     modules     the actor-critic with a Gaussian action head and a categorical duration head
+    networks    the MLP helper, the critic ensemble, the squashed Gaussian head
     normalizer  running observation normaliser
+    logger      TensorBoard scalars + progress bar of every training loop
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
+    "penalize": "smdp",
     "decision_rewards": "smdp",
     "gae": "smdp",
     "td_target": "smdp",
@@ -30,6 +34,11 @@ _EXPORTS = {
     "PPORunner": "ppo",
     "evaluate_policy": "ppo",
     "load_policy": "ppo",
+    "compute_ppo_loss": "ppo",
+    "RolloutStorage": "ppo",
+    "SAC": "sac",
+    "SACConfig": "sac",
+    "TrainLogger": "logger",
     "ActorCritic": "modules",
     "RunningNormalizer": "normalizer",
     "queries_per_1000_steps": "metrics",
@@ -47,6 +56,7 @@ __all__ = sorted(_EXPORTS)
 def __getattr__(name: str):
     if name in _EXPORTS:
         return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    if name in ("smdp", "lagrangian", "vec_env", "wrappers", "metrics", "stats", "ppo", "modules", "normalizer"):
+    if name in ("smdp", "lagrangian", "vec_env", "wrappers", "metrics", "stats", "ppo", "sac", "replay",
+                "modules", "networks", "normalizer", "logger"):
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

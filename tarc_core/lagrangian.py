@@ -7,11 +7,11 @@ ratio scale used here, ``ratio - K`` with ``ratio = (1 - gamma) E[sum_t gamma^t 
 
     lambda <- clip(lambda + lr (ratio - K), 0, max_value).
 
-By Proposition 1 the per-decision cost is c = lambda, so after every update the trainer writes
-``value`` into the environment's ``cost``.
+By Proposition 1 the per-decision cost is c = lambda: the learner reads ``value`` and subtracts it
+from every decision's reward (``tarc_core.smdp.penalize``); the environment never sees it.
 
-Soft constraint: do not use this class; keep a fixed cost c (e.g. ``PPOConfig(cost=0.1, budget=None)``
-or ``TimeAdaptiveVecEnv(..., cost=0.1)``). A fixed c lowers the query rate without targeting a K.
+Soft constraint: do not use this class; keep a fixed cost c (e.g. ``PPOConfig(cost=0.1, budget=None)``).
+A fixed c lowers the query rate without targeting a K.
 """
 
 from __future__ import annotations

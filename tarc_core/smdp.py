@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 __all__ = [
+    "penalize",
     "decision_rewards",
     "gae",
     "td_target",
@@ -31,6 +32,17 @@ def _as_bool(x: Tensor | None, like: Tensor) -> Tensor:
     if x is None:
         return torch.zeros(like.shape, dtype=torch.bool, device=like.device)
     return x.to(device=like.device, dtype=torch.bool)
+
+
+def penalize(reward, queries, cost):
+    """The query cost applied once: ``reward - cost * queries`` (the one place it is computed).
+
+    Per decision (``queries = 1``) this turns the unpenalised hold sum ``sum_{j<k} gamma^j r_j`` into
+    eq. 3's ``R``; per episode it gives the penalised return ``sum_t r_t - c * (number of queries)``
+    that every method is scored with. ``cost`` is the fixed c or the current dual variable lambda
+    (eq. 4); tensors broadcast.
+    """
+    return reward - cost * queries
 
 
 def decision_rewards(

@@ -17,6 +17,10 @@ Semantics of ``step(action, active)``:
 * ``truncated`` marks a timeout at ``max_episode_steps`` (the value function bootstraps there),
   ``terminated`` a true end of the task (no bootstrap).
 * An env may add more per-env tensors ``[N, ...]`` to ``info`` (e.g. ``"applied_action"``).
+* ``state_dict()`` / ``load_state_dict(state)`` capture and restore everything that determines the
+  future (physics state, episode counters, random streams), so a resumed training run continues bit
+  for bit; the state holds tensors, numbers and nested dicts/lists of them (``torch.save``-able with
+  ``weights_only=True``).
 """
 
 from __future__ import annotations
@@ -55,11 +59,20 @@ class VecEnv(Protocol):
         """
         ...
 
+    def state_dict(self) -> dict:
+        """Everything an exact resume needs (see the module docstring)."""
+        ...
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a ``state_dict()``."""
+        ...
+
 
 def validate_vec_env(env) -> None:
     """Raise a one-line TypeError/ValueError if ``env`` does not look like a ``VecEnv``."""
     missing = [a for a in ("num_envs", "obs_dim", "action_dim", "max_episode_steps",
-                           "privileged_obs_dim", "device", "dtype", "reset", "step") if not hasattr(env, a)]
+                           "privileged_obs_dim", "device", "dtype", "reset", "step", "state_dict",
+                           "load_state_dict") if not hasattr(env, a)]
     if missing:
         raise TypeError(f"{type(env).__name__} is not a VecEnv: missing {', '.join(missing)}")
     for name in ("num_envs", "obs_dim", "action_dim", "max_episode_steps"):

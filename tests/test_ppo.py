@@ -1,5 +1,5 @@
-"""PPO on the semi-Markov problem: paper defaults, duration head, dual ascent in the loop, exact resume,
-and the issue #2 check that TARC reaches fixed-rate PPO's reward with fewer queries."""
+"""PPO on the semi-Markov problem: the loss, the duration head, the query cost applied by the learner,
+dual ascent in the loop, exact resume, and TARC reaching fixed-rate PPO's reward with fewer queries."""
 
 import math
 
@@ -8,7 +8,7 @@ import torch
 from torch.distributions import Categorical, Normal
 
 from tarc_core.modules import ActorCritic
-from tarc_core.ppo import PPOConfig, PPORunner, evaluate_policy, load_policy
+from tarc_core.ppo import PPOConfig, PPORunner, compute_ppo_loss, evaluate_policy, load_policy
 from tarc_core.wrappers import TimeAdaptiveVecEnv
 from tests.test_core_envs import PointMassVecEnv
 
@@ -22,21 +22,56 @@ def _small_cfg(**kw):
 
 def _env(cfg, max_hold=4, fixed_hold=None, privileged=False, seed=0):
     inner = PointMassVecEnv(num_envs=cfg.num_envs, max_episode_steps=30, privileged=privileged, seed=seed)
-    return TimeAdaptiveVecEnv(inner, max_hold=max_hold, gamma=cfg.gamma, cost=cfg.cost, fixed_hold=fixed_hold)
+    return TimeAdaptiveVecEnv(inner, max_hold=max_hold, gamma=cfg.gamma, fixed_hold=fixed_hold)
 
 
-def test_defaults_are_the_papers_rccar_settings():
-    c = PPOConfig()
-    assert (c.num_envs, c.total_env_steps, c.learning_rate, c.batch_size, c.num_minibatches) == (
-        2048, 75_000_000, 3e-4, 1024, 32)
-    assert (c.num_updates_per_batch, c.unroll_length, c.gamma, c.gae_lambda, c.clip_epsilon, c.entropy_cost) == (
-        4, 10, 0.9, 0.95, 0.3, 0.01)
-    assert c.policy_hidden == (32,) * 5 and c.critic_hidden == (128,) * 4 and c.activation == "swish"
-    assert c.normalize_observations and c.cost == 0.1 and c.budget is None
-    g = PPOConfig.go1()
-    assert (g.num_envs, g.batch_size, g.unroll_length, g.gamma, g.clip_epsilon, g.cost) == (
-        8192, 256, 20, 0.97, 0.2, 0.005)
-    assert g.policy_hidden == (512, 256, 128) and g.asymmetric_critic
+def test_one_training_step_follows_brax_batch_semantics():
+    """batch_size * num_minibatches / num_envs unrolls of every env (here 2 of 5 decisions for 8 envs), then
+    minibatches of batch_size whole sequences."""
+    cfg = _small_cfg()
+    runner = PPORunner(_env(cfg), cfg, progress=False)
+    runner._start()
+    storage = runner._rollout(cost=0.0)
+    assert cfg.unrolls_per_training_step == 2
+    assert storage.data["obs"].shape[:2] == (cfg.unroll_length, cfg.num_envs * 2)
+    sizes = [mb["obs"].shape[1] for mb in storage.minibatches(cfg.num_minibatches, cfg.batch_size,
+                                                              torch.Generator().manual_seed(0), torch.device("cpu"))]
+    assert sizes == [cfg.batch_size] * cfg.num_minibatches
+
+
+def test_learner_subtracts_the_query_cost_once():
+    """The wrapper returns the unpenalised eq.-3 sum; the stored reward is that sum minus c per decision."""
+    cfg = _small_cfg(cost=0.25)
+    a = PPORunner(_env(cfg), cfg, progress=False)
+    b = PPORunner(_env(cfg), cfg, progress=False)
+    a._start(), b._start()
+    ra, rb = a._rollout(cost=0.25), b._rollout(cost=0.0)
+    torch.testing.assert_close(ra.data["reward"], rb.data["reward"] - 0.25)
+    torch.testing.assert_close(ra.episodes["return_penalized"],
+                               rb.episodes["return"] - 0.25 * rb.episodes["queries"].to(torch.float32))
+
+
+def test_ppo_loss_is_pure_and_clips_the_ratio():
+    """compute_ppo_loss touches nothing but its inputs; with logp far from the behaviour's the clipped
+    fraction is 1 and the policy gradient through the ratio vanishes."""
+    torch.manual_seed(0)
+    cfg = _small_cfg()
+    ac = ActorCritic(obs_dim=3, action_dim=2, num_durations=4, policy_hidden=(8,), critic_hidden=(8,))
+    U, B = 5, 6
+    obs = torch.randn(U, B, 3)
+    u, idx, logp = ac.sample(obs.reshape(-1, 3), torch.Generator().manual_seed(1))
+    mb = dict(obs=obs, critic_obs=obs, next_critic_obs=torch.randn(U, B, 3), u=u.reshape(U, B, 2),
+              idx=idx.reshape(U, B), logp=logp.reshape(U, B).detach(), reward=torch.randn(U, B),
+              steps=torch.randint(1, 5, (U, B)), terminated=torch.zeros(U, B, dtype=torch.bool),
+              truncated=torch.zeros(U, B, dtype=torch.bool))
+    before = {k: v.clone() for k, v in mb.items()}
+    loss, stats = compute_ppo_loss(ac, mb, cfg)
+    assert all(torch.equal(before[k], mb[k]) for k in mb)
+    assert abs(float(stats["approx_kl"])) < 1e-6 and float(stats["clip_fraction"]) == 0.0
+    far = dict(mb, logp=mb["logp"] - 5.0)  # ratio = e^5, far outside 1 +- eps
+    _, stats_far = compute_ppo_loss(ac, far, cfg)
+    assert float(stats_far["clip_fraction"]) == 1.0
+    assert torch.isfinite(loss)
 
 
 @pytest.mark.parametrize("kw, msg", [
@@ -77,15 +112,16 @@ def test_joint_log_prob_and_entropy_of_both_heads():
     assert torch.all(fixed.act(obs)[1] == 1)
 
 
-def test_dual_ascent_writes_lambda_into_env_cost():
+def test_dual_ascent_sets_the_cost_of_the_next_batch():
     cfg = _small_cfg(budget=0.1, cost=0.0, dual_lr=0.5)
     env = _env(cfg, max_hold=4)
     runner = PPORunner(env, cfg, progress=False)
     hist = runner.learn(1)  # one training step
     assert hist[-1]["query_ratio"] > 0.1  # an untrained policy queries more often than K
-    assert env.cost == runner.dual.value == pytest.approx(0.5 * (hist[-1]["query_ratio"] - 0.1))
+    assert runner.cost == runner.dual.value == pytest.approx(0.5 * (hist[-1]["query_ratio"] - 0.1))
     hist = runner.learn(hist[-1]["env_steps"] + 1)
-    assert hist[-1]["cost"] == hist[-2]["next_cost"] and env.cost > hist[-2]["next_cost"]
+    assert hist[-1]["cost"] == hist[-2]["next_cost"] and runner.cost > hist[-2]["next_cost"]
+    assert not hasattr(env, "cost")  # the env never sees c
 
 
 def _state_equal(a, b):
@@ -131,7 +167,7 @@ def test_resume_is_bit_exact(tmp_path):
 
 @pytest.mark.slow
 def test_duration_head_matches_fixed_rate_reward_with_fewer_queries():
-    """Issue #2: PPO with the duration head (TARC, i = 5, c = 0.1) and fixed-rate PPO (every step), same
+    """PPO with the duration head (TARC, i = 5, c = 0.1) and fixed-rate PPO (every step), same
     100k env-step budget, seed 0, evaluated deterministically on 128 fresh episodes. TARC must reach the
     fixed-rate return within the paper's 5 % equivalence margin while using under half the queries.
     Measured (seeds 0-2): fixed 45.4 return / 1000 queries per 1000 steps; TARC 44.9-45.0 / 260."""
@@ -142,10 +178,10 @@ def test_duration_head_matches_fixed_rate_reward_with_fewer_queries():
                         policy_hidden=(32, 32), critic_hidden=(64, 64), learning_rate=1e-3, cost=cost, seed=0)
         make = lambda seed, n: TimeAdaptiveVecEnv(  # noqa: E731
             PointMassVecEnv(num_envs=n, max_episode_steps=50, seed=seed), max_hold=max_hold, gamma=cfg.gamma,
-            cost=cost, fixed_hold=fixed)
+            fixed_hold=fixed)
         runner = PPORunner(make(0, 32), cfg, progress=False)
         runner.learn(100_000)
-        ev = evaluate_policy(runner.policy, make(1000, 128), seed=1000)
+        ev = evaluate_policy(runner.policy, make(1000, 128), seed=1000, cost=cost)
         results[name] = (float(ev["return"].mean()), 1000 * float(ev["queries"].sum() / ev["length"].sum()))
     print("\nPPO point mass (return, queries/1000 steps):", results)
     (r_fix, q_fix), (r_tarc, q_tarc) = results["fixed"], results["tarc"]

@@ -1,0 +1,293 @@
+"""The PPO runner: rollout -> update -> dual ascent on c -> logging -> checkpoint, top to bottom.
+
+Data flows one way: ``TimeAdaptiveVecEnv`` (one step = one decision per env; it returns the
+unpenalised hold sum of eq. 3) -> ``ActorCritic`` (u and duration heads) -> this runner, which
+subtracts the query cost c once (:func:`tarc_core.smdp.penalize`), stores the decisions
+(:class:`RolloutStorage`), minimises :func:`compute_ppo_loss` and writes checkpoints and metrics.
+The env never sees c.
+
+Query cost (section 3.3): soft constraint, a fixed ``cfg.cost``; hard constraint, with ``cfg.budget``
+K set, c is the dual variable lambda, updated after every training step from the batch's realised
+discounted query ratio (:func:`tarc_core.smdp.decision_query_ratio`, eq. 4 on the ratio scale).
+
+Usage::
+
+    env = TimeAdaptiveVecEnv(MyVecEnv(num_envs=2048), max_hold=4, gamma=0.9)   # TARC-4
+    runner = PPORunner(env, PPOConfig(cost=0.1), out_dir="runs/tarc4")           # or budget=0.3
+    history = runner.learn(75_000_000)            # TensorBoard + checkpoint.pt in runs/tarc4
+    PPORunner.from_checkpoint("runs/tarc4", env, out_dir="runs/tarc4").learn(75_000_000)  # exact resume
+    policy, cfg = load_policy("runs/tarc4")       # policy.act(obs) -> (u, duration)
+
+The fixed-rate baselines use the same runner on ``TimeAdaptiveVecEnv(..., fixed_hold=n)`` (no
+duration head).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from tarc_core.lagrangian import DualAscent
+from tarc_core.logger import TrainLogger
+from tarc_core.modules import ActorCritic
+from tarc_core.ppo.algorithm import PPOConfig, compute_ppo_loss
+from tarc_core.ppo.checkpoint import CHECKPOINT_NAME, FORMAT, read_checkpoint, save_checkpoint
+from tarc_core.ppo.storage import RolloutStorage
+from tarc_core.smdp import decision_query_ratio, penalize
+
+__all__ = ["PPORunner", "evaluate_policy"]
+
+LOSS_KEYS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+
+
+class PPORunner:
+    """Trains an ``ActorCritic`` with PPO on a ``TimeAdaptiveVecEnv``.
+
+    Args:
+        env: a ``tarc_core.wrappers.TimeAdaptiveVecEnv`` (its ``gamma`` must equal ``cfg.gamma`` and its
+            ``num_envs`` ``cfg.num_envs``).
+        cfg: ``PPOConfig``.
+        out_dir: where TensorBoard events and ``checkpoint.pt`` go (None: nothing is written).
+        progress: show a progress bar.
+    """
+
+    def __init__(self, env, cfg: PPOConfig | None = None, out_dir: str | os.PathLike | None = None,
+                 progress: bool = True):
+        cfg = cfg or PPOConfig()
+        if env.num_envs != cfg.num_envs:
+            raise ValueError(f"env has {env.num_envs} envs but PPOConfig.num_envs is {cfg.num_envs}")
+        if not math.isclose(float(env.gamma), cfg.gamma):
+            raise ValueError(f"env.gamma ({env.gamma}) must equal PPOConfig.gamma ({cfg.gamma}): eq. 3 and GAE "
+                             "must discount alike")
+        if cfg.asymmetric_critic and not env.privileged_obs_dim:
+            raise ValueError("asymmetric_critic needs an env with privileged observations (privileged_obs_dim > 0)")
+        self.env, self.cfg, self.progress = env, cfg, progress
+        self.out_dir = Path(out_dir).expanduser() if out_dir is not None else None
+        self.device = torch.device(env.device)
+        self.model_args = dict(
+            obs_dim=int(env.obs_dim), action_dim=int(env.action_dim), num_durations=int(env.num_durations),
+            critic_obs_dim=int(env.privileged_obs_dim) if cfg.asymmetric_critic else None,
+            policy_hidden=list(cfg.policy_hidden), critic_hidden=list(cfg.critic_hidden),
+            activation=cfg.activation, init_noise_std=cfg.init_noise_std,
+            normalize_observations=cfg.normalize_observations)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            self.policy = ActorCritic(**self.model_args).to(self.device)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate)
+        self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        self.dual = (DualAscent(cfg.budget, cfg.dual_lr, init=min(cfg.cost, cfg.dual_max), max_value=cfg.dual_max)
+                     if cfg.budget is not None else None)
+        self.env_steps = 0
+        self.iteration = 0
+        self.history: list[dict] = []
+        self._obs: Tensor | None = None
+        self._critic_obs: Tensor | None = None
+
+    @property
+    def cost(self) -> float:
+        """The query cost c now: the fixed soft-constraint cost, or the dual variable lambda (eq. 4)."""
+        return self.dual.value if self.dual is not None else float(self.cfg.cost)
+
+    # --- rollout --------------------------------------------------------------------------------
+    def _critic_view(self, obs: Tensor, info: dict, final: bool) -> Tensor:
+        if not self.cfg.asymmetric_critic:
+            return info["final_obs"] if final else obs
+        return info["final_privileged_obs"] if final else info["privileged_obs"]
+
+    def _start(self) -> None:
+        if self._obs is None:
+            self._obs = self.env.reset(seed=self.cfg.seed)
+            self._critic_obs = self.env.get_privileged_obs() if self.cfg.asymmetric_critic else self._obs
+
+    @torch.no_grad()
+    def _rollout(self, cost: float) -> RolloutStorage:
+        cfg, env = self.cfg, self.env
+        storage = RolloutStorage()
+        fixed = env.num_durations == 1
+        for _ in range(cfg.unrolls_per_training_step):
+            for _ in range(cfg.unroll_length):
+                obs, cobs = self._obs, self._critic_obs
+                u, idx, logp = self.policy.sample(obs, self.generator)
+                duration = None if env.fixed_hold is not None else (torch.ones_like(idx) if fixed else idx + 1)
+                next_obs, _, term, trunc, info = env.step(u.clamp(-1.0, 1.0), duration)
+                done = term | trunc
+                next_c = self._critic_view(next_obs, info, final=False)
+                final_c = self._critic_view(next_obs, info, final=True)
+                reward = penalize(info["reward_unpenalized"], 1, cost).to(env.dtype)  # eq. 3
+                storage.add(obs=obs, critic_obs=cobs, next_critic_obs=torch.where(done.unsqueeze(-1), final_c, next_c),
+                            u=u, idx=idx, logp=logp, reward=reward * cfg.reward_scaling, steps=info["steps"],
+                            terminated=term, truncated=trunc, episode_time=info["episode_time"])
+                if bool(done.any()):
+                    ret, q = info["episode_return"][done], info["episode_queries"][done]
+                    storage.add_episodes(**{"return": ret, "return_penalized": penalize(ret, q.to(ret.dtype), cost),
+                                            "length": info["episode_length"][done], "queries": q,
+                                            "query_ratio": info["episode_query_ratio"][done]})
+                self._obs, self._critic_obs = next_obs, next_c
+            storage.close_sequence()
+        return storage.finish()
+
+    # --- update ---------------------------------------------------------------------------------
+    def _update(self, storage: RolloutStorage) -> dict:
+        cfg, pol = self.cfg, self.policy
+        pol.obs_norm.update(storage.data["obs"])
+        if pol.critic_norm is not None:
+            pol.critic_norm.update(storage.data["critic_obs"])
+        sums = dict.fromkeys(LOSS_KEYS, 0.0)
+        n_grad = 0
+        for _ in range(cfg.num_updates_per_batch):
+            for mb in storage.minibatches(cfg.num_minibatches, cfg.batch_size, self.generator, self.device):
+                loss, stats = compute_ppo_loss(pol, mb, cfg)
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.max_grad_norm:
+                    torch.nn.utils.clip_grad_norm_(pol.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                for k in LOSS_KEYS:
+                    sums[k] += float(stats[k])
+                n_grad += 1
+        return {k: v / n_grad for k, v in sums.items()}
+
+    # --- main loop ------------------------------------------------------------------------------
+    def learn(self, total_env_steps: int | None = None,
+              callback: Callable[[dict], None] | None = None) -> list[dict]:
+        """Train until ``env_steps >= total_env_steps`` (absolute, so a resumed run continues to the same
+        target; default ``cfg.total_env_steps``). Returns the history: one metrics dict per training step
+        (``env_steps``, ``episode_return`` (mean undiscounted task reward of the episodes finished in the
+        batch, NaN if none), ``episode_return_penalized``, ``queries_per_1000_steps``, ``mean_hold``,
+        ``query_ratio``, ``cost`` (c used in the batch), ``next_cost``, losses, ``fps``).
+        ``callback(metrics)`` is called after each."""
+        total = int(total_env_steps if total_env_steps is not None else self.cfg.total_env_steps)
+        if total <= 0:
+            raise ValueError(f"total_env_steps must be > 0, got {total}")
+        self._start()
+        with TrainLogger(self.out_dir, total=total, initial=self.env_steps, desc="ppo",
+                         progress=self.progress) as log:
+            while self.env_steps < total:
+                t0 = time.perf_counter()
+                cost = self.cost
+                storage = self._rollout(cost)
+                losses = self._update(storage)
+                steps_k = storage.data["steps"]
+                ratio = float(decision_query_ratio(storage.data["episode_time"], steps_k, self.cfg.gamma))
+                if self.dual is not None:
+                    self.dual.update(ratio)
+                steps, decisions = int(steps_k.sum()), int((steps_k > 0).sum())
+                self.env_steps += steps
+                self.iteration += 1
+                eps = storage.episodes
+                mean = lambda x: float(x.double().mean()) if x.numel() else math.nan  # noqa: E731
+                metrics = dict(
+                    iteration=self.iteration, env_steps=self.env_steps, batch_env_steps=steps,
+                    episode_return=mean(eps["return"]), episode_return_penalized=mean(eps["return_penalized"]),
+                    episode_length=mean(eps["length"]), episode_queries=mean(eps["queries"]),
+                    episodes=int(eps["return"].numel()),
+                    queries_per_1000_steps=1000.0 * decisions / max(steps, 1), mean_hold=steps / max(decisions, 1),
+                    query_ratio=ratio, cost=cost, next_cost=self.cost,
+                    decision_reward=float(storage.data["reward"].double().mean()),
+                    action_std=float(self.policy.log_std.detach().exp().mean()),
+                    fps=steps / max(time.perf_counter() - t0, 1e-9), **losses)
+                self.history.append(metrics)
+                log.scalars({k: v for k, v in metrics.items() if k != "iteration"}, self.env_steps, prefix="train")
+                if callback is not None:
+                    callback(metrics)
+                log.advance(self.env_steps, ret=f"{metrics['episode_return']:.2f}",
+                            q1k=f"{metrics['queries_per_1000_steps']:.0f}", c=f"{cost:.3f}")
+                if (self.out_dir is not None and self.cfg.checkpoint_interval
+                        and self.iteration % self.cfg.checkpoint_interval == 0):
+                    self.save()
+        if self.out_dir is not None:
+            self.save()
+        return self.history
+
+    # --- checkpoints ----------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        rng = {"generator": self.generator.get_state(), "torch": torch.get_rng_state()}
+        if self.device.type == "cuda":
+            rng["cuda"] = torch.cuda.get_rng_state(self.device)
+        return {
+            "format": FORMAT, "config": self.cfg.to_dict(), "model_args": self.model_args,
+            "policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "dual": self.dual.state_dict() if self.dual else None,
+            "env_steps": self.env_steps, "iteration": self.iteration, "history": self.history, "rng": rng,
+            "obs": self._obs, "critic_obs": self._critic_obs,
+            "wrapper": self.env.state_dict(), "env": self.env.env.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("format") != FORMAT:
+            raise ValueError(f"not a {FORMAT} checkpoint (format={state.get('format')!r})")
+        if state["model_args"] != self.model_args:
+            raise ValueError(f"checkpoint networks {state['model_args']} do not match this env/config "
+                             f"{self.model_args}")
+        self.policy.load_state_dict(state["policy"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.dual is not None and state["dual"] is not None:
+            self.dual.load_state_dict(state["dual"])
+        self.env_steps, self.iteration = int(state["env_steps"]), int(state["iteration"])
+        self.history = list(state["history"])
+        self.generator.set_state(state["rng"]["generator"])
+        torch.set_rng_state(state["rng"]["torch"])
+        if "cuda" in state["rng"] and self.device.type == "cuda":
+            torch.cuda.set_rng_state(state["rng"]["cuda"], self.device)
+        to_dev = lambda x: None if x is None else x.to(self.device)  # noqa: E731
+        self._obs, self._critic_obs = to_dev(state["obs"]), to_dev(state["critic_obs"])
+        self.env.load_state_dict(state["wrapper"])
+        self.env.env.load_state_dict(state["env"])
+
+    def save(self, path: str | os.PathLike | None = None) -> Path:
+        """Write the full training state (atomically) to ``path`` or ``out_dir/checkpoint.pt``."""
+        if path is None:
+            if self.out_dir is None:
+                raise ValueError("no path given and the runner has no out_dir")
+            path = self.out_dir / CHECKPOINT_NAME
+        return save_checkpoint(self.state_dict(), path)
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Restore a checkpoint written by ``save`` into this runner (same env class and settings)."""
+        self.load_state_dict(read_checkpoint(path))
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, env, out_dir: str | os.PathLike | None = None,
+                        progress: bool = True) -> "PPORunner":
+        """Rebuild a runner with the checkpoint's config on ``env`` and restore its state (resume)."""
+        state = read_checkpoint(path)
+        runner = cls(env, PPOConfig.from_dict(state["config"]), out_dir=out_dir, progress=progress)
+        runner.load_state_dict(state)
+        return runner
+
+
+@torch.no_grad()
+def evaluate_policy(policy: ActorCritic, env, seed: int | None = None, deterministic: bool = True,
+                    generator: torch.Generator | None = None, cost: float = 0.0) -> dict[str, Tensor]:
+    """Run the first episode of every env of a ``TimeAdaptiveVecEnv`` with ``policy`` (envs that finish
+    early keep stepping, their later episodes are ignored). Returns per-episode ``[num_envs]`` tensors:
+    ``return`` (undiscounted task reward), ``return_penalized`` (minus ``cost`` per query),
+    ``length``, ``queries``, ``query_ratio`` ((1 - gamma) sum_t gamma^t q_t) and ``mean_hold``."""
+    obs = env.reset(seed=seed)
+    n = env.num_envs
+    done_once = torch.zeros(n, dtype=torch.bool, device=env.device)
+    out = {k: torch.zeros(n, dtype=torch.float64, device=env.device)
+           for k in ("return", "length", "queries", "query_ratio")}
+    fixed = env.num_durations == 1
+    while not bool(done_once.all()):
+        if deterministic:
+            u, dur = policy.act(obs, deterministic=True)
+        else:
+            u, idx, _ = policy.sample(obs, generator)
+            u, dur = u.clamp(-1.0, 1.0), idx + 1
+        duration = None if env.fixed_hold is not None else (torch.ones_like(dur) if fixed else dur)
+        obs, _, term, trunc, info = env.step(u, duration)
+        new = (term | trunc) & ~done_once
+        for k, key in (("return", "episode_return"), ("length", "episode_length"), ("queries", "episode_queries"),
+                       ("query_ratio", "episode_query_ratio")):
+            out[k] = torch.where(new, info[key].to(torch.float64), out[k])
+        done_once |= new
+    out["return_penalized"] = penalize(out["return"], out["queries"], cost)
+    out["mean_hold"] = out["length"] / out["queries"]
+    return out
