@@ -1,4 +1,4 @@
-"""RC-car speed benchmark: simulator throughput and PPO wall-clock (issue #3, "Speed").
+"""RC-car speed benchmark: simulator throughput and PPO wall-clock.
 
     python -m benchmarks.rccar_speed sim                       # env steps/s at 2048 cars, eager vs compiled
     python -m benchmarks.rccar_speed ppo --from-study          # wall-clock figures from the study's runs
@@ -123,7 +123,9 @@ def ppo_here(minutes: float, envs: int, work: Path, which: str = "both", chunk: 
              compile: bool = True) -> dict[str, Any]:
     """Train PPO-30Hz and/or TARC-4 for ``minutes`` each (in chunks of 500k steps; TARC-4 is checked
     for parking from the nominal start after every chunk)."""
-    from robots.rccar.train import RCCarTrainConfig, train
+    from robots.common.run import train
+    from robots.rccar import SPEC
+    from robots.rccar.config import RCCarTrainConfig
 
     torch.set_num_threads(1)
     out: dict[str, Any] = {"source": f"trained here, {minutes:g} min each, {envs} cars"}
@@ -136,7 +138,7 @@ def ppo_here(minutes: float, envs: int, work: Path, which: str = "both", chunk: 
         summary: dict[str, Any] = {}
         while True:
             steps += chunk
-            summary = train(RCCarTrainConfig(steps=steps, num_envs=envs, compile=compile, **kw), run,
+            summary = train(SPEC, RCCarTrainConfig(steps=steps, num_envs=envs, compile=compile, **kw), run,
                             resume=(run / "checkpoint.pt").exists(), progress=False)
             wall = summary["curve"][-1]["wall_time"]
             if name == "TARC-4" and first_park is None:

@@ -78,11 +78,12 @@ class ActorCritic(nn.Module):
         return logp, ent
 
     @torch.no_grad()
-    def act(self, obs: Tensor, deterministic: bool = True) -> tuple[Tensor, Tensor]:
+    def act(self, obs: Tensor, deterministic: bool = True,
+            generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """Policy for deployment: (u clipped to [-1, 1], duration in 1..i); mode of both heads if
-        ``deterministic``."""
+        ``deterministic``, else a sample drawn with ``generator``."""
         if not deterministic:
-            u, idx, _ = self.sample(obs)
+            u, idx, _ = self.sample(obs, generator)
             return u.clamp(-1.0, 1.0), idx + 1
         normal, cat = self._heads(obs)
         idx = cat.probs.argmax(-1) if cat is not None else torch.zeros(obs.shape[:-1], dtype=torch.long,

@@ -4,9 +4,12 @@ Both wrappers implement the same mechanism:
 
 * the agent sends ``(u, d)`` with ``d in {1, ..., max_hold}``; u is applied for d env steps or until
   the episode ends, whichever comes first (k = steps executed);
-* the returned reward is the per-decision reward of Proposition 1 (eq. 3),
-  ``R = sum_{j<k} gamma^j r_j - cost`` with the wrapper's current ``cost`` attribute (settable: the
-  trainer writes the dual-ascent lambda here, eq. 4);
+* the returned reward is the unpenalised hold sum of Proposition 1 (eq. 3), ``sum_{j<k} gamma^j r_j``;
+  the query cost c is not the wrapper's: the learner applies it once per decision,
+  ``R = tarc_core.smdp.penalize(info["reward_unpenalized"], 1, c)`` with c fixed or the dual-ascent
+  lambda (eq. 4). A gymnasium user gets eq. 3's R with
+  ``gymnasium.wrappers.TransformReward(env, lambda r: r - c)``: one wrapper step is one decision, so
+  one query;
 * the observation gains the normalised episode time t / T (``time_feature=True``);
 * ``fixed_hold=n`` turns the same mechanism into the fixed-rate baseline (action repeat n, no duration
   choice): the duration argument is then ignored.
@@ -14,8 +17,9 @@ Both wrappers implement the same mechanism:
 ``info`` keys (per env tensors ``[N]`` for the batched form, Python scalars for the gymnasium form):
 ``steps`` (k), ``duration`` (requested d), ``queries`` (1 per decision), ``episode_time`` (t at the
 start of the decision, for ``tarc_core.smdp.decision_query_ratio``), ``reward_unpenalized``
-(sum_j gamma^j r_j), ``reward_sum`` (sum_j r_j), ``final_obs`` (last observation of an episode that
-ended, time feature included). The batched form adds ``done`` and, where done, the finished episode's
+(sum_j gamma^j r_j; float64 in the batched form, whose returned reward is the same sum in the env's
+dtype), ``reward_sum`` (sum_j r_j), ``final_obs`` (last observation of an episode that ended, time
+feature included). The batched form adds ``done`` and, where done, the finished episode's
 ``episode_return`` (undiscounted task reward), ``episode_length``, ``episode_queries`` and
 ``episode_query_ratio`` ((1 - gamma) sum_t gamma^t q_t, eq. 1 on the ratio scale).
 """
@@ -32,7 +36,7 @@ from torch import Tensor
 
 from tarc_core.vec_env import check_action, validate_vec_env
 
-__all__ = ["TimeAdaptiveVecEnv", "TimeAdaptiveWrapper"]
+__all__ = ["TimeAdaptiveVecEnv", "TimeAdaptiveWrapper", "box_to_duration"]
 
 _OWN_KEYS = {"final_obs", "privileged_obs", "final_privileged_obs"}
 
@@ -60,18 +64,16 @@ class TimeAdaptiveVecEnv:
         env: the batched env (``tarc_core.vec_env.VecEnv``).
         max_hold: i, the largest duration the agent may pick (durations are 1..max_hold).
         gamma: discount used inside a hold (eq. 3).
-        cost: query cost c per decision (eq. 3); an attribute the trainer may overwrite.
         time_feature: append t / T to the (and the privileged) observation.
         fixed_hold: if set, every decision holds exactly this many steps (fixed-rate baseline).
     """
 
-    def __init__(self, env, max_hold: int, gamma: float, cost: float = 0.0, time_feature: bool = True,
+    def __init__(self, env, max_hold: int, gamma: float, time_feature: bool = True,
                  fixed_hold: int | None = None):
         validate_vec_env(env)
         self.max_hold, self.fixed_hold = _check_hold(max_hold, fixed_hold, gamma)
         self.env = env
         self.gamma = float(gamma)
-        self.cost = cost
         self.time_feature = bool(time_feature)
         self.num_envs = int(env.num_envs)
         self.action_dim = int(env.action_dim)
@@ -136,7 +138,8 @@ class TimeAdaptiveVecEnv:
     def step(self, action: Tensor, duration: Tensor | None = None):
         """One decision per env: hold ``action`` ``[N, A]`` for ``duration`` ``[N]`` steps.
 
-        Returns ``(obs, R, terminated, truncated, info)``; see the module docstring for ``info``.
+        Returns ``(obs, reward, terminated, truncated, info)`` with ``reward`` the unpenalised eq.-3
+        sum in the env's dtype; see the module docstring for ``info``.
         """
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
@@ -197,7 +200,7 @@ class TimeAdaptiveVecEnv:
             duration=d,
             queries=torch.ones(n, dtype=torch.long, device=dev),
             episode_time=t0,
-            reward_unpenalized=ret_disc.to(self.dtype),
+            reward_unpenalized=ret_disc,
             reward_sum=ret_sum.to(self.dtype),
             done=done,
             final_obs=self._augment(final_obs, final_t),
@@ -215,57 +218,88 @@ class TimeAdaptiveVecEnv:
         if priv is not None:
             info["privileged_obs"] = self._augment(priv, self._t)
             info["final_privileged_obs"] = self._augment(final_priv, final_t)
-        cost = torch.as_tensor(self.cost, dtype=torch.float64, device=dev)
-        reward = (ret_disc - cost).to(self.dtype)
-        return self._augment(obs, self._t), reward, terminated, truncated, info
+        return self._augment(obs, self._t), ret_disc.to(self.dtype), terminated, truncated, info
 
     # --- state for exact resume -------------------------------------------------------------------
     def state_dict(self) -> dict:
         """Wrapper bookkeeping (not the inner env's physics state)."""
         return {"t": self._t.clone(), "ep_return": self._ep_return.clone(), "ep_queries": self._ep_queries.clone(),
                 "ep_qdisc": self._ep_qdisc.clone(), "obs": None if self._obs is None else self._obs.clone(),
-                "priv": None if self._priv is None else self._priv.clone(), "cost": self.cost}
+                "priv": None if self._priv is None else self._priv.clone()}
 
     def load_state_dict(self, state: dict) -> None:
         dev = lambda x: None if x is None else x.clone().to(self.device)  # noqa: E731
         self._t, self._ep_return = dev(state["t"]), dev(state["ep_return"])
         self._ep_queries, self._ep_qdisc = dev(state["ep_queries"]), dev(state["ep_qdisc"])
         self._obs, self._priv = dev(state["obs"]), dev(state["priv"])
-        self.cost = state["cost"]
 
 
-class TimeAdaptiveWrapper(gym.Wrapper):
+def box_to_duration(x, max_hold: int):
+    """Map the hold coordinate ``x`` of a flat Box action to a duration in ``1..max_hold``.
+
+    ``[-1, 1]`` is cut into ``max_hold`` bins of equal width, ``d = 1 + min(i - 1, floor((x + 1) / 2 * i))``
+    with i = max_hold: bin d is ``[-1 + 2 (d - 1) / i, -1 + 2 d / i)`` and ``x = 1`` gives i, so every
+    hold is reachable (a floor over ``[1, i]`` would reach i only at the single point x = 1). Values
+    outside ``[-1, 1]`` are clipped, as an RL library's unsquashed Gaussian sample may be. Works on
+    scalars and arrays; returns int64.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if np.isnan(x).any():
+        raise ValueError(f"the hold coordinate must be a number in [-1, 1], got {x!r}")
+    bins = np.floor((np.clip(x, -1.0, 1.0) + 1.0) / 2.0 * max_hold).astype(np.int64)
+    return 1 + np.minimum(max_hold - 1, bins)
+
+
+class TimeAdaptiveWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Time-adaptive mechanism on one gymnasium env (no auto-reset: call ``reset`` after an episode end).
 
-    Action: ``(u, d)`` as a tuple/list or ``{"action": u, "duration": d}``; ``action_space`` is
-    ``Tuple(Box, Discrete(max_hold, start=1))`` (``action_format="tuple"``, default) or
-    ``Dict(action=Box, duration=Discrete(max_hold, start=1))`` (``action_format="dict"``); ``step``
-    accepts both forms. With ``fixed_hold`` the action may be just u. The observation (a 1-D Box) gains
-    t / T, with T from ``max_episode_steps`` or the env's spec. ``info`` holds the inner env's last info
-    plus the keys of the module docstring.
+    Action formats (``action_format`` picks ``action_space``; ``step`` takes the tuple and dict forms in
+    every format, the flat vector in ``"box"``):
+
+    * ``"tuple"`` (default): ``(u, d)``, space ``Tuple(Box, Discrete(max_hold, start=1))``;
+    * ``"dict"``: ``{"action": u, "duration": d}``, space ``Dict(action=Box, duration=Discrete(...))``;
+    * ``"box"``: one flat vector ``[u, x]``, space ``Box`` with the inner bounds plus ``x in [-1, 1]``,
+      the hold mapped by :func:`box_to_duration`, for RL libraries that only take Box actions.
+
+    With ``fixed_hold`` the action may be just u. The observation (a 1-D Box) gains t / T, with T from
+    ``max_episode_steps`` or the env's spec. The reward is the unpenalised eq.-3 sum (module docstring:
+    add the query cost with ``TransformReward``). ``info`` holds the inner env's last info plus the keys
+    of the module docstring.
     """
 
-    def __init__(self, env, max_hold: int, gamma: float, cost: float = 0.0, time_feature: bool = True,
+    def __init__(self, env, max_hold: int, gamma: float, time_feature: bool = True,
                  fixed_hold: int | None = None, max_episode_steps: int | None = None,
                  action_format: str = "tuple"):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, max_hold=max_hold, gamma=gamma, time_feature=time_feature, fixed_hold=fixed_hold,
+            max_episode_steps=max_episode_steps, action_format=action_format)
+        gym.Wrapper.__init__(self, env)
         self.max_hold, self.fixed_hold = _check_hold(max_hold, fixed_hold, gamma)
-        if action_format not in ("tuple", "dict"):
-            raise ValueError(f"action_format must be 'tuple' or 'dict', got {action_format!r}")
-        if not isinstance(env.action_space, spaces.Box):
-            raise ValueError(f"the inner env needs a Box action space, got {env.action_space}")
+        if action_format not in ("tuple", "dict", "box"):
+            raise ValueError(f"action_format must be 'tuple', 'dict' or 'box', got {action_format!r}")
+        inner_act = env.action_space
+        if not isinstance(inner_act, spaces.Box):
+            raise ValueError(f"the inner env needs a Box action space, got {inner_act}")
+        if action_format == "box" and len(inner_act.shape) != 1:
+            raise ValueError(f"action_format='box' needs a 1-D Box action space, got shape {inner_act.shape}")
         if not (isinstance(env.observation_space, spaces.Box) and len(env.observation_space.shape) == 1):
             raise ValueError(f"the inner env needs a 1-D Box observation space, got {env.observation_space}")
         T = max_episode_steps or (env.spec.max_episode_steps if env.spec is not None else None)
         if time_feature and not T:
             raise ValueError("time_feature needs max_episode_steps (pass it or register the env with one)")
-        self.gamma, self.cost = float(gamma), cost
+        self.gamma = float(gamma)
         self.time_feature, self.max_episode_steps = bool(time_feature), T
-        box = spaces.Discrete(self.max_hold, start=1)
+        self.action_format = action_format
+        self._u_shape = inner_act.shape
+        hold = spaces.Discrete(self.max_hold, start=1)
         if action_format == "tuple":
-            self.action_space = spaces.Tuple((env.action_space, box))
+            self.action_space = spaces.Tuple((inner_act, hold))
+        elif action_format == "dict":
+            self.action_space = spaces.Dict({"action": inner_act, "duration": hold})
         else:
-            self.action_space = spaces.Dict({"action": env.action_space, "duration": box})
+            low = np.append(inner_act.low, -1.0).astype(inner_act.dtype)
+            high = np.append(inner_act.high, 1.0).astype(inner_act.dtype)
+            self.action_space = spaces.Box(low, high, dtype=inner_act.dtype)
         inner = env.observation_space
         if self.time_feature:
             low = np.append(inner.low, 0.0).astype(inner.dtype)
@@ -286,15 +320,21 @@ class TimeAdaptiveWrapper(gym.Wrapper):
         return self._augment(obs, 0), info
 
     def _split(self, action) -> tuple[Any, int]:
+        n_u = int(np.prod(self._u_shape))
         if isinstance(action, dict):
             u, d = action["action"], action.get("duration")
         elif (isinstance(action, (tuple, list)) and len(action) == 2 and np.ndim(action[1]) == 0
               and np.ndim(action[0]) >= 1):
             u, d = action
+        elif self.action_format == "box" and np.shape(action) == (n_u + 1,):
+            flat = np.asarray(action)
+            u, d = flat[:n_u], int(box_to_duration(flat[n_u], self.max_hold))
         elif self.fixed_hold is not None:
             u, d = action, None
         else:
-            raise ValueError("action must be (u, duration) or {'action': u, 'duration': duration}")
+            forms = {"tuple": "(u, duration)", "dict": "{'action': u, 'duration': duration}",
+                     "box": f"a flat vector of {n_u + 1} numbers [u, hold]"}
+            raise ValueError(f"action must be {forms[self.action_format]}, got {action!r}")
         if self.fixed_hold is not None:
             return u, self.fixed_hold
         d_int = int(d)
@@ -324,4 +364,4 @@ class TimeAdaptiveWrapper(gym.Wrapper):
                     reward_sum=ret_sum)
         if terminated or truncated:
             info["final_obs"] = obs
-        return obs, ret_disc - float(self.cost), bool(terminated), bool(truncated), info
+        return obs, ret_disc, bool(terminated), bool(truncated), info

@@ -3,7 +3,7 @@
 PointMassVecEnv: a 1-D point mass pushed by a force u in [-1, 1] toward the origin. Episodes last
 ``max_episode_steps`` steps (timeout = truncation) and terminate when the mass leaves |p| > bound.
 Once the mass rests at the origin, holding u = 0 is optimal, so a time-adaptive policy can save
-queries without losing reward: the property issue #2's PPO test checks.
+queries without losing reward: the property the PPO tests check.
 """
 
 from __future__ import annotations
@@ -72,6 +72,15 @@ class PointMassVecEnv:
         if self.privileged_obs_dim:
             info["privileged_obs"] = self.get_privileged_obs()
         return self._obs(), reward, terminated, truncated, info
+
+    def state_dict(self):
+        return {"pos": self.pos.clone(), "vel": self.vel.clone(), "mass": self.mass.clone(), "t": self.t.clone(),
+                "gen": self.gen.get_state()}
+
+    def load_state_dict(self, state):
+        self.pos, self.vel, self.mass = state["pos"].clone(), state["vel"].clone(), state["mass"].clone()
+        self.t = state["t"].clone()
+        self.gen.set_state(state["gen"])
 
 
 def test_point_mass_is_a_vec_env():

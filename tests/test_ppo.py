@@ -8,7 +8,8 @@ import torch
 from torch.distributions import Categorical, Normal
 
 from tarc_core.modules import ActorCritic
-from tarc_core.ppo import PPOConfig, PPORunner, compute_ppo_loss, evaluate_policy, load_policy
+from robots.common.rollout import first_episodes
+from tarc_core.ppo import PPOConfig, PPORunner, compute_ppo_loss, load_policy
 from tarc_core.wrappers import TimeAdaptiveVecEnv
 from tests.test_core_envs import PointMassVecEnv
 
@@ -181,11 +182,33 @@ def test_duration_head_matches_fixed_rate_reward_with_fewer_queries():
             fixed_hold=fixed)
         runner = PPORunner(make(0, 32), cfg, progress=False)
         runner.learn(100_000)
-        ev = evaluate_policy(runner.policy, make(1000, 128), seed=1000, cost=cost)
-        results[name] = (float(ev["return"].mean()), 1000 * float(ev["queries"].sum() / ev["length"].sum()))
+        ev = first_episodes(runner.policy, make(1000, 128), seed=1000)
+        results[name] = (float(ev.episode_return.mean()),
+                         1000 * float(ev.episode_queries.sum() / ev.episode_length.sum()))
     print("\nPPO point mass (return, queries/1000 steps):", results)
     (r_fix, q_fix), (r_tarc, q_tarc) = results["fixed"], results["tarc"]
     assert q_fix == 1000.0
     assert r_fix > 40.0  # the baseline itself solved the task (an untrained policy scores 24.4)
     assert r_tarc >= 0.95 * r_fix
     assert q_tarc < 0.5 * q_fix
+
+
+def test_previous_format_checkpoint_upgrades_and_resumes_exactly(tmp_path):
+    """A tarc-ppo-v1 file (env state under "__state_dict__", the cost kept in the wrapper) resumes like v2."""
+    torch.set_num_threads(1)
+    cfg = _small_cfg(checkpoint_interval=0)
+    run = PPORunner(_env(cfg), cfg, progress=False)
+    run.learn(1)
+    v2 = run.state_dict()
+    v1 = {**v2, "format": "tarc-ppo-v1", "env": {"__state_dict__": v2["env"]}, "wrapper": {**v2["wrapper"], "cost": 0.1}}
+    torch.save(v1, tmp_path / "checkpoint.pt")
+    a = PPORunner.from_checkpoint(tmp_path, _env(cfg), progress=False)
+    b = PPORunner(_env(cfg), cfg, progress=False)
+    b.load_state_dict(v2)
+    a.learn(a.env_steps + 1), b.learn(b.env_steps + 1)
+    assert _state_equal(a.state_dict()["policy"], b.state_dict()["policy"])
+    policy, _ = load_policy(tmp_path)
+    assert policy.obs_dim == run.policy.obs_dim
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="is not a tarc-ppo-v2 checkpoint"):
+        load_policy(tmp_path / "other.pt")

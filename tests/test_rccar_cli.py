@@ -42,3 +42,42 @@ def test_bad_eval_input_is_one_line(tmp_path, capsys):
             main(["rccar", "eval", *argv])
         msg = capsys.readouterr().err + (exc.value.code if isinstance(exc.value.code, str) else "")
         assert len(msg.strip().splitlines()) == 1 and needle in msg
+
+
+def test_cli_discovers_the_rccar_spec_and_a_robots_own_commands(capsys):
+    """`tarc` finds robot packages by their SPEC; a robot's extra command gets its flags from its
+    options dataclass and reports bad values in one line."""
+    from dataclasses import dataclass
+
+    from robots.cli import build_parser, discover
+    from robots.common.flags import int_at_least, option
+    from robots.common.spec import Command, RobotSpec
+    from robots.rccar import SPEC
+
+    assert discover()["rccar"] is SPEC
+
+    @dataclass
+    class ExportOptions:
+        checkpoint: str = option(help="run directory")
+        opset: int = option(17, "ONNX opset", parse=int_at_least("opset", 7))
+        simplify: bool = option(True, "skip graph simplification")
+        fmt: str = option("onnx", "file format", choices=("onnx", "pt"), flag="format")
+        scale: float | None = option(None, "observation scale")
+
+    seen = []
+    export = Command("export", "export the policy", ExportOptions, lambda o: seen.append(o) or f"exported {o.fmt}")
+    toy = RobotSpec(help="toy", train_config=SPEC.train_config, make_env=SPEC.make_env,
+                    ppo_config=SPEC.ppo_config, eval=SPEC.eval, commands=(export,))
+    parser = build_parser({"toy": toy})
+    args = parser.parse_args(["toy", "export", "--checkpoint", "runs/x", "--opset", "13", "--no-simplify",
+                              "--format", "pt", "--scale", "2.5"])
+    args._run(args)
+    assert seen == [ExportOptions(checkpoint="runs/x", opset=13, simplify=False, fmt="pt", scale=2.5)]
+    assert capsys.readouterr().out.strip() == "exported pt"
+    # the train flags come from the train-config dataclass, with its defaults
+    tr = parser.parse_args(["toy", "train", "--out", "runs/y", "--envs", "16", "--no-compile"])
+    assert (tr.num_envs, tr.compile, tr.max_hold, tr.cost, tr.budget) == (16, False, 4, 0.1, None)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["toy", "export", "--checkpoint", "x", "--opset", "3"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "opset must be an integer >= 7, got 3" in err[0]

@@ -1,4 +1,4 @@
-"""RC-car dynamics against the authors' reference trajectories and across the randomisation box."""
+"""The RC-car simulator against the authors' reference trajectories and across the randomisation box."""
 
 import json
 import math
@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from robots.rccar import dynamics, task
+from robots.rccar import sim, task
 
-# A verbatim copy of shared/reference/rccar_golden.json (the authors' simulator's output).
-GOLDEN = Path(dynamics.__file__).with_name("golden_trajectories.json")
+# The authors' simulator's output, stored verbatim next to the simulator.
+GOLDEN = Path(sim.__file__).with_name("golden_trajectories.json")
 
 
 def _golden():
@@ -22,7 +22,7 @@ def _rollout(action, dtype, steps=30):
     a = torch.tensor([action], dtype=dtype)
     out = {}
     for t in range(1, steps + 1):
-        state = dynamics.step(state, a, dynamics.DEFAULT_PARAMS)
+        state = sim.step(state, a, sim.DEFAULT_PARAMS)
         out[t] = (state[0].double(), task.reward(state, a)[0].double())
     return out
 
@@ -50,25 +50,25 @@ def test_textbook_rk4_would_not_match():
     """The accumulating RK variant matters: a textbook RK4 on the same vector field leaves the
     reference (guards against a 'cleanup' that silently changes the model)."""
     case = _golden()["left_full"]
-    p = dynamics.as_param_tensors(None, 1, torch.float64)
+    p = sim.as_param_tensors(None, 1, torch.float64)
     state = torch.tensor([[1.42, -1.04, math.pi, 0.0, 0.0, 0.0]], dtype=torch.float64)
     a = torch.tensor([case["action"]], dtype=torch.float64)
-    h = dynamics.DT / dynamics.SUBSTEPS
-    u = dynamics._Inputs(a[:, 0] * p["steering_limit"], a[:, 1], p, h)
-    f = lambda y: dynamics.blended_ode(y, u)  # noqa: E731
+    h = sim.DT / sim.SUBSTEPS
+    u = sim._Inputs(a[:, 0] * p["steering_limit"], a[:, 1], p, h)
+    f = lambda y: sim.blended_ode(y, u)  # noqa: E731
     for _ in range(30):
         px, py, th, vx, vy, om = state.unbind(-1)
-        vx, vy = dynamics._rotate(vx, vy, -th)
+        vx, vy = sim._rotate(vx, vy, -th)
         x = (px, py, th, vx, vy, om)
         for _ in range(3):
             k1 = f(x)
-            k2 = f(dynamics._axpy(x, h / 2, k1))
-            k3 = f(dynamics._axpy(x, h / 2, k2))
-            k4 = f(dynamics._axpy(x, h, k3))
+            k2 = f(sim._axpy(x, h / 2, k1))
+            k3 = f(sim._axpy(x, h / 2, k2))
+            k4 = f(sim._axpy(x, h, k3))
             x = tuple(xi + h * (q1 + 2 * q2 + 2 * q3 + q4) / 6 for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4))
         px, py, th, vx, vy, om = x
         th = torch.atan2(torch.sin(th), torch.cos(th))
-        vx, vy = dynamics._rotate(vx, vy, th)
+        vx, vy = sim._rotate(vx, vy, th)
         state = torch.stack((px, py, th, vx, vy, om), -1)
     ref = torch.tensor(case["t30"][:6], dtype=torch.float64)
     assert (state[0] - ref).abs().max() > 1e-3
@@ -84,13 +84,13 @@ def test_dtype_and_batch_independence():
     actions = torch.rand(20, n, 2, generator=g, dtype=torch.float64) * 2 - 1
     batched = state.clone()
     for a in actions:
-        batched = dynamics.step(batched, a, params)
+        batched = sim.step(batched, a, params)
     assert batched.dtype == torch.float64
     for i in (0, 7, 15):
         single = state[i : i + 1].clone()
         p_i = {k: v[i : i + 1] for k, v in params.items()}
         for a in actions:
-            single = dynamics.step(single, a[i : i + 1], p_i)
+            single = sim.step(single, a[i : i + 1], p_i)
         torch.testing.assert_close(single[0], batched[i], rtol=1e-10, atol=1e-10)
 
 
@@ -103,22 +103,22 @@ def test_float32_tracks_float64():
     p32 = {k: v.float() for k, v in params.items()}
     a = torch.tensor([0.3, 0.6], dtype=torch.float64).expand(n, 2)
     for _ in range(10):
-        s64 = dynamics.step(s64, a, params)
-        s32 = dynamics.step(s32, a.float(), p32)
+        s64 = sim.step(s64, a, params)
+        s32 = sim.step(s32, a.float(), p32)
     assert s32.dtype == torch.float32
     torch.testing.assert_close(s32.double(), s64, rtol=1e-3, atol=1e-3)
 
 
 def test_action_is_clipped():
     s = torch.tensor([[1.42, -1.04, math.pi, 0.0, 0.0, 0.0]])
-    a = dynamics.step(s, torch.tensor([[5.0, 3.0]]))
-    b = dynamics.step(s, torch.tensor([[1.0, 1.0]]))
+    a = sim.step(s, torch.tensor([[5.0, 3.0]]))
+    b = sim.step(s, torch.tensor([[1.0, 1.0]]))
     torch.testing.assert_close(a, b)
 
 
 def test_unknown_parameter_is_rejected():
     with pytest.raises(KeyError, match="c_m_3"):
-        dynamics.as_param_tensors({"c_m_3": 1.0}, 1)
+        sim.as_param_tensors({"c_m_3": 1.0}, 1)
 
 
 def test_range_corners_stay_finite():
@@ -139,7 +139,7 @@ def test_range_corners_stay_finite():
             a = torch.rand(n, 2, generator=g) * 2 - 1
         else:
             a = torch.sign(torch.rand(n, 2, generator=g) - 0.5)
-        state = dynamics.step(state, a, params)
+        state = sim.step(state, a, params)
         assert torch.isfinite(state).all(), f"non-finite state at step {t}"
     assert state[:, 2].abs().max() <= math.pi + 1e-6
     # The cars are actually driven (finite does not mean frozen).

@@ -184,7 +184,7 @@ def test_gymnasium_env_and_time_adaptive_wrapper():
     assert steps == 200 and trunc and not term
     import gymnasium as gym
 
-    wrapped = TimeAdaptiveWrapper(gym.make("TARC/RCCarPark-v0"), max_hold=4, gamma=0.9, cost=0.1)
+    wrapped = TimeAdaptiveWrapper(gym.make("TARC/RCCarPark-v0"), max_hold=4, gamma=0.9)
     obs, _ = wrapped.reset(seed=0)
     assert obs.shape == (14,) and obs[-1] == 0.0
     obs, R, term, trunc, info = wrapped.step((np.zeros(2, dtype=np.float32), 4))

@@ -5,7 +5,8 @@ import math
 import pytest
 import torch
 
-from robots.rccar import dynamics, rng, task
+from robots.common import rng
+from robots.rccar import sim, task
 
 
 @pytest.mark.parametrize("dist,expected", [(0.0, 1.0), (0.1, 1.0), (0.5, 0.735), (1.0, 0.354), (1.76, 0.139)])
@@ -44,13 +45,13 @@ def test_nominal_start_reward():
 def test_domain_randomisation_stays_in_range():
     g = torch.Generator().manual_seed(0)
     p = task.sample_params(20_000, g)
-    assert set(p) == set(dynamics.DEFAULT_PARAMS)
+    assert set(p) == set(sim.DEFAULT_PARAMS)
     for k, (lo, hi) in task.DR_RANGES.items():
         assert p[k].min().item() >= lo - 1e-6 and p[k].max().item() <= hi + 1e-6, k
         if hi > lo:  # and actually covers the range
             assert p[k].min().item() < lo + 0.01 * (hi - lo) and p[k].max().item() > hi - 0.01 * (hi - lo), k
     # the default car lies inside every range
-    for k, v in dynamics.DEFAULT_PARAMS.items():
+    for k, v in sim.DEFAULT_PARAMS.items():
         lo, hi = task.DR_RANGES[k]
         assert lo <= v <= hi, k
 

@@ -7,7 +7,9 @@ import pytest
 import torch
 
 from robots.cli import main
-from robots.rccar.train import RCCarTrainConfig, train
+from robots.common.run import train
+from robots.rccar import SPEC
+from robots.rccar.config import RCCarTrainConfig
 
 
 @pytest.mark.slow
@@ -49,7 +51,7 @@ def test_short_training_improves_the_optimised_reward(tmp_path):
     learning rate than the paper keep this fast."""
     torch.set_num_threads(1)
     cfg = RCCarTrainConfig(variant="tarc", max_hold=4, cost=0.1, steps=200_000, num_envs=64, compile=False, seed=0)
-    out = train(cfg, tmp_path / "run", progress=False,
+    out = train(SPEC, cfg, tmp_path / "run", progress=False,
                 ppo_overrides=dict(batch_size=32, num_minibatches=8, learning_rate=1e-3))
     curve = [c for c in out["curve"] if c["episode_return_penalized"] == c["episode_return_penalized"]]
     assert len(curve) >= 8

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from tarc_core.smdp import decision_rewards
+from tarc_core.smdp import decision_rewards, penalize
 from tarc_core.wrappers import TimeAdaptiveVecEnv, TimeAdaptiveWrapper
 from tests.test_core_envs import PointMassVecEnv
 
@@ -26,7 +26,7 @@ class LoggingPointMass(PointMassVecEnv):
 def test_vec_wrapper_holds_and_sums_eq3_per_env():
     gamma, cost, N, H = 0.9, 0.05, 6, 4
     env = LoggingPointMass(num_envs=N, max_episode_steps=23, seed=3)
-    w = TimeAdaptiveVecEnv(env, max_hold=H, gamma=gamma, cost=cost)
+    w = TimeAdaptiveVecEnv(env, max_hold=H, gamma=gamma)
     obs = w.reset(seed=3)
     assert obs.shape == (N, 3) and torch.all(obs[:, -1] == 0)
     g = torch.Generator().manual_seed(0)
@@ -52,13 +52,17 @@ def test_vec_wrapper_holds_and_sums_eq3_per_env():
         durations.append(d)
         ks.append(info["steps"])
         Rs.append(R)
+        # the wrapper returns the unpenalised sum; the learner's penalize(.., 1, c) gives eq. 3's R
+        assert info["reward_unpenalized"].dtype == torch.float64 and R.dtype == torch.float32
+        assert torch.equal(R, info["reward_unpenalized"].to(torch.float32))
+        R_pen = penalize(info["reward_unpenalized"], 1, cost).to(torch.float32)
         # the per-step reward sequence of every env reproduces R and k through decision_rewards (eq. 3)
         per_env = [torch.stack([lg[2][i] for lg in env.log if lg[1][i]]) for i in range(N)]
         dones = [torch.stack([lg[3][i] for lg in env.log if lg[1][i]]) for i in range(N)]
         for i in range(N):
             R_ref, k_ref = decision_rewards(per_env[i].double(), d[i : i + 1], gamma, cost, dones=dones[i])
             assert int(k_ref[0]) == int(info["steps"][i])
-            assert abs(float(R_ref[0]) - float(R[i])) < 1e-5
+            assert abs(float(R_ref[0]) - float(R_pen[i])) < 1e-5
             ref_unpen = sum(gamma**j * float(per_env[i][j]) for j in range(len(per_env[i])))
             assert abs(float(info["reward_unpenalized"][i]) - ref_unpen) < 1e-5
             assert abs(float(info["reward_sum"][i]) - float(per_env[i].sum())) < 1e-5
@@ -80,24 +84,57 @@ def test_vec_wrapper_stops_hold_at_termination_and_time_feature():
     assert w.episode_time.tolist() == [0, 5]
 
 
-def test_vec_wrapper_fixed_hold_and_cost_attribute_and_privileged():
+def test_vec_wrapper_fixed_hold_and_privileged():
     env = PointMassVecEnv(num_envs=3, max_episode_steps=10, privileged=True)
-    w = TimeAdaptiveVecEnv(env, max_hold=10, gamma=0.9, cost=0.0, fixed_hold=3, time_feature=False)
+    w = TimeAdaptiveVecEnv(env, max_hold=10, gamma=0.9, fixed_hold=3, time_feature=False)
     assert w.num_durations == 1 and w.obs_dim == 2 and w.privileged_obs_dim == 3
     w.reset(seed=0)
-    for c in (0.0, 0.5):
-        w.cost = c
+    for _ in range(3):
         obs, R, te, tr, info = w.step(torch.zeros(3, 1))
         assert torch.all(info["steps"] == 3)
-        torch.testing.assert_close(R, info["reward_unpenalized"] - c)
         assert info["privileged_obs"].shape == (3, 3)
-    w.step(torch.zeros(3, 1))
     mass = env.mass.clone()
     obs, R, te, tr, info = w.step(torch.zeros(3, 1))  # 9 + 3 > 10: cut at the timeout
     assert torch.all(info["steps"] == 1) and tr.all()
     assert torch.all(info["episode_queries"] == 4)
     assert torch.equal(info["final_privileged_obs"][:, 2], mass)  # the finished episode's mass
     assert torch.equal(info["privileged_obs"][:, 2], env.mass) and not torch.equal(env.mass, mass)
+
+
+@pytest.mark.parametrize("cost", [0.0, 0.1, 0.37, torch.tensor(0.0123, dtype=torch.float32)])
+def test_vec_wrapper_penalized_by_the_learner_matches_the_old_in_wrapper_cost(cost):
+    """penalize(info["reward_unpenalized"], 1, c) in float32 is bit for bit the reward the wrapper
+    returned when it subtracted c itself: (ret_disc - float64(c)).to(float32)."""
+    env = PointMassVecEnv(num_envs=64, max_episode_steps=17, seed=1)
+    w = TimeAdaptiveVecEnv(env, max_hold=5, gamma=0.97)
+    w.reset(seed=1)
+    g = torch.Generator().manual_seed(1)
+    for _ in range(12):
+        obs, R, te, tr, info = w.step(2 * torch.rand(64, 1, generator=g) - 1, torch.randint(1, 6, (64,), generator=g))
+        ret_disc = info["reward_unpenalized"]
+        old = (ret_disc - torch.as_tensor(cost, dtype=torch.float64)).to(torch.float32)
+        assert torch.equal(penalize(ret_disc, 1, cost).to(torch.float32), old)
+
+
+def test_vec_wrapper_state_dict_resumes_exactly():
+    def run(w, g, n):
+        return [w.step(2 * torch.rand(4, 1, generator=g) - 1, torch.randint(1, 4, (4,), generator=g)) for _ in range(n)]
+
+    a = TimeAdaptiveVecEnv(PointMassVecEnv(num_envs=4, max_episode_steps=9, seed=2), max_hold=3, gamma=0.9)
+    a.reset(seed=2)
+    g = torch.Generator().manual_seed(2)
+    run(a, g, 5)
+    state, inner, gen = a.state_dict(), a.env.state_dict(), g.get_state()
+    assert "cost" not in state
+    b = TimeAdaptiveVecEnv(PointMassVecEnv(num_envs=4, max_episode_steps=9, seed=99), max_hold=3, gamma=0.9)
+    b.env.load_state_dict(inner)
+    b.load_state_dict(state)
+    ga, gb = g, torch.Generator()
+    gb.set_state(gen)
+    for (oa, ra, *_, ia), (ob, rb, *_, ib) in zip(run(a, ga, 6), run(b, gb, 6)):
+        assert torch.equal(oa, ob) and torch.equal(ra, rb)
+        assert torch.equal(ia["episode_return"], ib["episode_return"])
+        assert torch.equal(ia["episode_time"], ib["episode_time"])
 
 
 def test_vec_wrapper_rejects_bad_durations():
@@ -131,7 +168,7 @@ class CountingEnv(gym.Env):
 @pytest.mark.parametrize("fmt", ["tuple", "dict"])
 def test_gym_wrapper_holds_sums_and_stops_at_termination(fmt):
     env = CountingEnv(term_at=7)
-    w = TimeAdaptiveWrapper(env, max_hold=5, gamma=0.5, cost=0.25, max_episode_steps=10, action_format=fmt)
+    w = TimeAdaptiveWrapper(env, max_hold=5, gamma=0.5, max_episode_steps=10, action_format=fmt)
     assert w.observation_space.shape == (2,)
     assert w.action_space.sample() is not None
     obs, _ = w.reset(seed=0)
@@ -139,7 +176,7 @@ def test_gym_wrapper_holds_sums_and_stops_at_termination(fmt):
     act = (u, 4) if fmt == "tuple" else {"action": u, "duration": 4}
     obs, R, te, tr, info = w.step(act)
     assert info["steps"] == 4 and len(env.actions) == 4 and all(np.array_equal(a, u) for a in env.actions)
-    assert R == pytest.approx(1 + 0.5 * 2 + 0.25 * 3 + 0.125 * 4 - 0.25)
+    assert R == info["reward_unpenalized"] == pytest.approx(1 + 0.5 * 2 + 0.25 * 3 + 0.125 * 4)
     assert info["reward_sum"] == 10 and info["episode_time"] == 0 and obs[-1] == pytest.approx(0.4)
     # the next hold of 5 stops at termination after 3 steps (steps 5, 6, 7)
     obs, R, te, tr, info = w.step((u, 5))
@@ -177,3 +214,25 @@ def test_gym_wrapper_fixed_hold_takes_plain_u():
     obs, R, te, tr, info = w.step([0.1, 0.2])  # a plain 2-D u, not (u, duration)
     assert info["steps"] == 3 and R == 1 + 2 + 3
     assert all(np.allclose(a, [0.1, 0.2]) for a in env.actions)
+
+
+def test_transform_reward_adds_the_query_cost_of_eq3():
+    """gymnasium's TransformReward(env, r - c) on the wrapper gives eq. 3's R per decision."""
+    gamma, c = 0.8, 0.3
+    inner = CountingEnv(term_at=11)
+    w = gym.wrappers.TransformReward(TimeAdaptiveWrapper(inner, max_hold=4, gamma=gamma, max_episode_steps=20),
+                                     lambda r: r - c)
+    w.reset(seed=0)
+    durations, Rs, ks, done = [3, 4, 1, 4, 4], [], [], False
+    for d in durations:
+        _, R, te, tr, info = w.step((np.zeros(2, np.float32), d))
+        Rs.append(R)
+        ks.append(info["steps"])
+        if te or tr:
+            break
+    assert te and ks == [3, 4, 1, 3]  # the last hold is cut by the termination at step 11
+    rewards = torch.arange(1, 12, dtype=torch.float64)
+    dones = rewards == 11
+    R_ref, k_ref = decision_rewards(rewards, torch.tensor(durations[: len(Rs)]), gamma, c, dones=dones)
+    assert k_ref.tolist() == ks
+    np.testing.assert_allclose(Rs, R_ref.numpy(), rtol=1e-12)

@@ -1,6 +1,6 @@
 """The drift-parking task as environments: a batched torch ``VecEnv`` and a gymnasium single env.
 
-:class:`RCCarVecEnv` simulates N cars with the exact dynamics of :mod:`robots.rccar.dynamics` and
+:class:`RCCarVecEnv` simulates N cars with the exact dynamics of :mod:`robots.rccar.sim` and
 the task of :mod:`robots.rccar.task`:
 
 * 30 Hz control, 200-step episodes that end by truncation only (no termination);
@@ -10,7 +10,7 @@ the task of :mod:`robots.rccar.task`:
 * observation (13): ``[p_x, p_y, sin theta, cos theta, v_x, v_y, omega, a_{t-1}, a_{t-2}, a_{t-3}]``
   with world-frame velocities; TARC adds t / T through ``tarc_core.wrappers.TimeAdaptiveVecEnv``;
 * domain randomisation redrawn per env at every reset, from training or evaluation starts, with
-  one counter-based random stream per (seed, env, episode) (:mod:`robots.rccar.rng`);
+  one counter-based random stream per (seed, env, episode) (:mod:`robots.common.rng`);
 * the ``tarc_core.vec_env.VecEnv`` protocol: ``step(action, active)`` leaves inactive envs
   untouched, finished envs auto-reset inside the call (``info["final_obs"]``), and
   ``info["applied_action"]`` / ``info["command_travel"]`` carry the delayed action the motor
@@ -31,7 +31,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from robots.rccar import dynamics, rng, task
+from robots.common import rng
+from robots.rccar import sim, task
 
 __all__ = ["RCCarEnvConfig", "RCCarVecEnv", "RCCarGymEnv", "OBS_DIM", "ACTION_DIM"]
 
@@ -86,7 +87,7 @@ def observe(state: Tensor, history: Tensor) -> Tensor:
 
 
 def _advance(state: Tensor, history: Tensor, action: Tensor, params: dict[str, Tensor], active: Tensor):
-    """One env step of every car: apply the oldest pending action, step the dynamics, score the next
+    """One env step of every car: apply the oldest pending action, step the simulator, score the next
     state, shift the delay line. Rows with ``active == False`` keep their state and history and get
     reward 0."""
     action = action.clamp(-1.0, 1.0)
@@ -96,7 +97,7 @@ def _advance(state: Tensor, history: Tensor, action: Tensor, params: dict[str, T
     else:
         applied = history[:, -1]
         new_history = torch.cat((action.unsqueeze(1), history[:, :-1]), dim=1)
-    nxt = dynamics.step(state, applied, params)
+    nxt = sim.step(state, applied, params)
     rew = task.reward(nxt, applied)
     a = active.unsqueeze(-1)
     nxt = torch.where(a, nxt, state)
@@ -122,7 +123,7 @@ class RCCarVecEnv:
 
     action_dim = ACTION_DIM
     privileged_obs_dim = 0
-    f_max = 1.0 / dynamics.DT
+    f_max = 1.0 / sim.DT
 
     def __init__(self, config: RCCarEnvConfig | None = None, seed: int | None = None, **overrides: Any):
         cfg = config or RCCarEnvConfig()
@@ -140,7 +141,7 @@ class RCCarVecEnv:
         n, dt, dev = self.num_envs, self.dtype, self.device
         self.state = torch.zeros(n, 6, dtype=dt, device=dev)
         self.history = torch.zeros(n, self.delay, ACTION_DIM, dtype=dt, device=dev)
-        self.params = dynamics.as_param_tensors(None, n, dt, dev)
+        self.params = sim.as_param_tensors(None, n, dt, dev)
         self.params = {k: v.clone() for k, v in self.params.items()}
         self.t = torch.zeros(n, dtype=torch.long, device=dev)
         self.episode = torch.zeros(n, dtype=torch.long, device=dev)  # episodes started per env
@@ -243,8 +244,11 @@ class RCCarGymEnv(gym.Env):
                              max_episode_steps=max_episode_steps, action_delay=action_delay)
         self.vec = RCCarVecEnv(cfg)
         self.max_episode_steps = cfg.max_episode_steps
-        obs_dim = self.vec.obs_dim
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), dtype=np.float32)
+        # [p, sin, cos, v, omega, pending actions]: sin, cos and the (clipped) actions are in [-1, 1]
+        high = np.full(self.vec.obs_dim, np.inf, dtype=np.float32)
+        high[2:4] = 1.0
+        high[STATE_OBS_DIM:] = 1.0
+        self.observation_space = gym.spaces.Box(-high, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), dtype=np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -253,7 +257,10 @@ class RCCarGymEnv(gym.Env):
         return obs[0].numpy().astype(np.float32), {"state": self.vec.state[0].numpy().copy()}
 
     def step(self, action):
-        a = torch.as_tensor(np.asarray(action, dtype=np.float64).reshape(1, ACTION_DIM), dtype=self.vec.dtype)
+        a = np.asarray(action, dtype=np.float64)
+        if a.size != ACTION_DIM:
+            raise ValueError(f"action must hold {ACTION_DIM} numbers [steering, throttle], got shape {a.shape}")
+        a = torch.as_tensor(a.reshape(1, ACTION_DIM), dtype=self.vec.dtype)
         obs, r, term, trunc, info = self.vec.step(a)
         done = bool(term[0] or trunc[0])
         if done:

@@ -12,39 +12,34 @@ with the same query cost c, baselines included:
 * parked fraction (the hardware's success test met at some step) and the fraction of episodes
   that stay inside the hardware arena.
 
-:func:`evaluate` returns the JSON-able summary; :func:`plot_episode` draws one episode: the path in
-the plane coloured by hold duration and the control frequency over time.
+:func:`evaluate` returns the JSON-able summary (from the common rollout, ``robots.common.rollout``);
+:func:`plot_episode` draws one episode: the path in the plane coloured by hold duration and the
+control frequency over time; :func:`run_eval` is ``tarc rccar eval``.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from robots.common.flags import option
+from robots.common.rollout import first_episodes
+from robots.common.run import open_run, run_dir_of
+from robots.common.spec import EvalOptions
 from robots.rccar import task
-from robots.rccar.train import F_MAX, RUN_CONFIG, RCCarTrainConfig, make_env
+from robots.rccar.config import F_MAX, RCCarTrainConfig, make_env
 from tarc_core import metrics
-from tarc_core.ppo import CHECKPOINT_NAME, load_policy
+from tarc_core.ppo import load_policy
 from tarc_core.smdp import discounted_query_ratio
 
-__all__ = ["EVAL_SEED", "evaluate", "plot_episode", "run_dir_of"]
+__all__ = ["EVAL_SEED", "RCCarEvalOptions", "evaluate", "plot_episode", "run_eval"]
 
 EVAL_SEED = 20240
 """Seed of the fixed evaluation set (start poses and car parameters) shared by every method."""
-
-
-def run_dir_of(checkpoint: str | Path) -> Path:
-    """The run directory of a checkpoint file or directory (where ``rccar.json`` lives)."""
-    p = Path(checkpoint).expanduser()
-    run = p if p.is_dir() else p.parent
-    if not (run / CHECKPOINT_NAME).is_file() and not p.is_file():
-        raise FileNotFoundError(f"no checkpoint at {p}")
-    if not (run / RUN_CONFIG).is_file():
-        raise FileNotFoundError(f"{run} has no {RUN_CONFIG}: not an RC-car run directory (made by `tarc rccar train`)")
-    return run
 
 
 @torch.no_grad()
@@ -59,42 +54,17 @@ def evaluate(checkpoint: str | Path, episodes: int = 100, cost: float = 0.1, see
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if cost < 0:
         raise ValueError(f"cost must be >= 0, got {cost}")
-    run = run_dir_of(checkpoint)
-    ckpt = Path(checkpoint).expanduser()
-    ckpt = ckpt / CHECKPOINT_NAME if ckpt.is_dir() else ckpt
-    saved = json.loads((run / RUN_CONFIG).read_text())
-    cfg = RCCarTrainConfig.from_dict(saved)
+    _, ckpt, cfg = open_run(checkpoint, RCCarTrainConfig)
     policy, ppo_cfg = load_policy(ckpt)
     env = make_env(cfg, gamma=ppo_cfg.gamma, num_envs=episodes, starts=starts, seed=seed, record=True,
-                   compile=False, domain_randomization=domain_randomization, cost=cost)
-    n, T = episodes, env.max_episode_steps
-    obs = env.reset(seed=seed)
-    finished = torch.zeros(n, dtype=torch.bool)
-    ep_return = torch.zeros(n, dtype=torch.float64)
-    ep_queries = torch.zeros(n, dtype=torch.long)
-    holds: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []  # (t0, k, still in first episode)
-    while not bool(finished.all()):
-        u, d = policy.act(obs, deterministic=deterministic)
-        obs, _, _, _, info = env.step(u, None if cfg.fixed_hold else d)
-        holds.append((info["episode_time"], info["steps"], ~finished))
-        done = info["done"] & ~finished
-        ep_return = torch.where(done, info["episode_return"].double(), ep_return)
-        ep_queries = torch.where(done, info["episode_queries"], ep_queries)
-        finished |= done
-    # Per-step trace of every car's first episode (its first T active steps).
-    trace = env.env.trace
-    active = torch.stack([s["active"] for s in trace])                      # [S, n]
-    order = torch.cumsum(active.long(), 0)                                   # active steps so far
-    first = active & (order <= T)
-
-    def first_episode(key: str) -> torch.Tensor:  # [S, n, ...] -> [T, n, ...], time-major
-        x = torch.stack([s[key] for s in trace]).transpose(0, 1)               # [n, S, ...]
-        return x[first.T].reshape(n, T, *x.shape[2:]).transpose(0, 1)
-
-    states, applied, rewards = first_episode("state"), first_episode("applied_action"), first_episode("reward")
+                   compile=False, domain_randomization=domain_randomization)
+    roll = first_episodes(policy, env, seed=seed, deterministic=deterministic)
+    n, T = episodes, roll.episode_steps
+    states, applied = roll.first_episode("state"), roll.first_episode("applied_action")
+    rewards = roll.first_episode("reward")
     travel = metrics.command_travel(applied.double())                       # [n, 2]
-    queries = ep_queries.double()
-    q_flags = _query_flags(holds, n, T)
+    queries = roll.episode_queries.double()
+    q_flags = roll.query_flags()
     penalized, unpenalized = metrics.episode_returns(rewards.double(), q_flags, cost)
     # eq. 1 on the ratio scale, normalised so that querying every step gives exactly 1
     gamma = ppo_cfg.gamma
@@ -102,9 +72,9 @@ def evaluate(checkpoint: str | Path, episodes: int = 100, cost: float = 0.1, see
     parked = task.is_parked(states).any(0)
     in_box = task.in_safety_box(states).all(0)
     final_dist = task.goal_distance(states[-1])
-    steps_first = torch.cat([k[m] for _, k, m in holds])
+    steps_first = roll.holds()
     hold_hist = metrics.hold_histogram(steps_first, env.max_hold).tolist()
-    torch.testing.assert_close(unpenalized, ep_return, rtol=1e-4, atol=1e-3)  # trace and wrapper agree
+    torch.testing.assert_close(unpenalized, roll.episode_return, rtol=1e-4, atol=1e-3)  # trace and wrapper agree
     result: dict[str, Any] = {
         "checkpoint": str(ckpt), "label": cfg.label, "variant": cfg.variant, "max_hold": cfg.max_hold,
         "rate_hz": cfg.rate if cfg.variant == "fixed" else None, "budget": cfg.budget, "train_cost": cfg.cost,
@@ -124,33 +94,14 @@ def evaluate(checkpoint: str | Path, episodes: int = 100, cost: float = 0.1, see
         "hold_histogram": hold_hist,
         "per_episode": {
             "penalized_reward": penalized.tolist(), "unpenalized_reward": unpenalized.tolist(),
-            "queries": ep_queries.tolist(), "throttle_travel": travel[:, 1].tolist(), "parked": parked.tolist(),
+            "queries": roll.episode_queries.tolist(), "throttle_travel": travel[:, 1].tolist(),
+            "parked": parked.tolist(),
         },
     }
     if keep_traces:
-        hold_of_step = _holds_of_env(holds, 0, T)
         result["trace"] = {"state": states[:, 0].tolist(), "applied_action": applied[:, 0].tolist(),
-                           "reward": rewards[:, 0].tolist(), "hold": hold_of_step}
+                           "reward": rewards[:, 0].tolist(), "hold": roll.hold_in_effect(0)}
     return result
-
-
-def _query_flags(holds, n: int, T: int) -> torch.Tensor:
-    """q_t [T, n]: 1 at the first step of every decision of each car's first episode."""
-    q = torch.zeros(T, n, dtype=torch.float64)
-    for t0, k, m in holds:
-        rows = (m & (k > 0)).nonzero().squeeze(-1)
-        q[t0[rows], rows] = 1.0
-    return q
-
-
-def _holds_of_env(holds, i: int, T: int) -> list[int]:
-    """Hold duration in effect at each step of env ``i``'s first episode."""
-    out = [0] * T
-    for t0, k, m in holds:
-        if bool(m[i]) and int(k[i]) > 0:
-            for t in range(int(t0[i]), min(int(t0[i]) + int(k[i]), T)):
-                out[t] = int(k[i])
-    return out
 
 
 def plot_episode(result: dict[str, Any], path: str | Path) -> Path:
@@ -200,3 +151,34 @@ def plot_episode(result: dict[str, Any], path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+@dataclass
+class RCCarEvalOptions(EvalOptions):
+    """``tarc rccar eval`` flags: the common ones plus the start set, the nominal car and the plot."""
+
+    starts: str = option("eval", "eval: nominal pose +- noise (default); nominal: exactly the nominal pose; "
+                         "train: the training starts", choices=("eval", "nominal", "train"))
+    nominal_car: bool = option(False, "no domain randomisation (the nominal car)")
+    no_plot: bool = option(False, "do not draw episode.png")
+
+
+def run_eval(opts: RCCarEvalOptions) -> str:
+    """``tarc rccar eval``: evaluate, write ``eval.json``, ``episode0_trace.json`` and ``episode.png``
+    into ``opts.out`` (default ``<run>/eval``); returns the summary line."""
+    run = run_dir_of(opts.checkpoint, RCCarTrainConfig)
+    res = evaluate(opts.checkpoint, episodes=opts.episodes, cost=opts.cost,
+                   seed=EVAL_SEED if opts.seed is None else opts.seed, starts=opts.starts,
+                   domain_randomization=not opts.nominal_car, deterministic=not opts.stochastic)
+    out = Path(opts.out).expanduser() if opts.out else run / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+    if not opts.no_plot:
+        res["plot"] = str(plot_episode(res, out / "episode.png"))
+    trace = res.pop("trace", None)
+    (out / "eval.json").write_text(json.dumps(res, indent=1))
+    if trace is not None:
+        (out / "episode0_trace.json").write_text(json.dumps(trace))
+    return (f"{res['label']} over {res['episodes']} episodes (c = {res['cost']:g}): penalised "
+            f"{res['penalized_reward']:.2f}, unpenalised {res['unpenalized_reward']:.2f}, "
+            f"{res['control_frequency_hz']:.2f} Hz, {res['queries_per_episode']:.1f} queries, throttle travel "
+            f"{res['throttle_travel']:.2f}, parked {100 * res['parked_fraction']:.0f}% -> {out / 'eval.json'}")

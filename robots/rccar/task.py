@@ -3,7 +3,8 @@
 The car starts about 1.76 m from the goal pose (0, 0, 0) facing away and must turn 180 degrees and
 park, usually by drifting (paper section 4, appendix B). The per-step reward is evaluated on the
 next state with the applied (delayed) action, r = tol(dist) - 0.005 ||u||^2 (paper eq. 5), where
-tol is DeepMind Control's long-tail tolerance. Everything here is batched over cars; random
+tol is DeepMind Control's long-tail tolerance. The task has no termination: episodes end by
+truncation at the env's 200 steps. Everything here is batched over cars; random
 draws map uniforms to states / parameters, so the same code serves a ``torch.Generator``
 (``sample_*``) and the env's per-env counter-based streams (``*_from_uniforms``).
 """
@@ -16,8 +17,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from robots.rccar import rng
-from robots.rccar.dynamics import DEFAULT_PARAMS
+from robots.common import rng
+from robots.rccar.sim import DEFAULT_PARAMS
 
 __all__ = [
     "GOAL",

@@ -8,8 +8,8 @@
 
 from tarc_core.ppo.algorithm import PPOConfig, compute_ppo_loss
 from tarc_core.ppo.checkpoint import CHECKPOINT_NAME, load_policy, read_checkpoint, save_checkpoint
-from tarc_core.ppo.runner import PPORunner, evaluate_policy
+from tarc_core.ppo.runner import PPORunner
 from tarc_core.ppo.storage import RolloutStorage
 
-__all__ = ["PPOConfig", "compute_ppo_loss", "RolloutStorage", "PPORunner", "evaluate_policy", "CHECKPOINT_NAME",
+__all__ = ["PPOConfig", "compute_ppo_loss", "RolloutStorage", "PPORunner", "CHECKPOINT_NAME",
            "save_checkpoint", "read_checkpoint", "load_policy"]

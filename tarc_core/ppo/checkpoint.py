@@ -3,6 +3,8 @@
 ``checkpoint.pt`` holds the format tag, the ``PPOConfig``, the network arguments, the networks and
 optimiser, the dual variable, counters, history, every RNG state, the current observations and the
 env's own ``state_dict`` (wrapper and simulator), so that a resumed run continues bit for bit.
+Checkpoints of the previous format (``tarc-ppo-v1``: the env's state under ``"__state_dict__"`` and
+a query cost in the wrapper's state) are read and upgraded on load.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ __all__ = ["CHECKPOINT_NAME", "FORMAT", "save_checkpoint", "read_checkpoint", "l
 
 CHECKPOINT_NAME = "checkpoint.pt"
 FORMAT = "tarc-ppo-v2"
+_PREVIOUS = "tarc-ppo-v1"
 
 
 def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
@@ -40,10 +43,23 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
         raise FileNotFoundError(f"no checkpoint at {path}")
     # RNG states must stay CPU byte tensors; the loaders move everything else to the device
     state = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+    found = state.get("format") if isinstance(state, dict) else type(state).__name__
+    if found == _PREVIOUS:
+        return _upgrade(state, path)
+    if found != FORMAT:
         raise ValueError(f"{path} is not a {FORMAT} checkpoint (format {found!r})")
     return state
+
+
+def _upgrade(state: dict, path: Path) -> dict:
+    """v1 -> v2: the env's own state_dict replaces the snapshot; the wrapper's cost is dropped (the
+    learner holds c now). Networks, optimiser, config and history are unchanged."""
+    env = state["env"]
+    if "__state_dict__" not in env:
+        raise ValueError(f"{path}: this {_PREVIOUS} checkpoint's env had no state_dict; it can be evaluated with "
+                         "load_policy but not resumed")
+    wrapper = {k: v for k, v in state["wrapper"].items() if k != "cost"}
+    return {**state, "format": FORMAT, "env": env["__state_dict__"], "wrapper": wrapper}
 
 
 def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[ActorCritic, PPOConfig]:

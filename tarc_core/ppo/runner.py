@@ -41,7 +41,7 @@ from tarc_core.ppo.checkpoint import CHECKPOINT_NAME, FORMAT, read_checkpoint, s
 from tarc_core.ppo.storage import RolloutStorage
 from tarc_core.smdp import decision_query_ratio, penalize
 
-__all__ = ["PPORunner", "evaluate_policy"]
+__all__ = ["PPORunner"]
 
 LOSS_KEYS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
 
@@ -260,34 +260,3 @@ class PPORunner:
         runner = cls(env, PPOConfig.from_dict(state["config"]), out_dir=out_dir, progress=progress)
         runner.load_state_dict(state)
         return runner
-
-
-@torch.no_grad()
-def evaluate_policy(policy: ActorCritic, env, seed: int | None = None, deterministic: bool = True,
-                    generator: torch.Generator | None = None, cost: float = 0.0) -> dict[str, Tensor]:
-    """Run the first episode of every env of a ``TimeAdaptiveVecEnv`` with ``policy`` (envs that finish
-    early keep stepping, their later episodes are ignored). Returns per-episode ``[num_envs]`` tensors:
-    ``return`` (undiscounted task reward), ``return_penalized`` (minus ``cost`` per query),
-    ``length``, ``queries``, ``query_ratio`` ((1 - gamma) sum_t gamma^t q_t) and ``mean_hold``."""
-    obs = env.reset(seed=seed)
-    n = env.num_envs
-    done_once = torch.zeros(n, dtype=torch.bool, device=env.device)
-    out = {k: torch.zeros(n, dtype=torch.float64, device=env.device)
-           for k in ("return", "length", "queries", "query_ratio")}
-    fixed = env.num_durations == 1
-    while not bool(done_once.all()):
-        if deterministic:
-            u, dur = policy.act(obs, deterministic=True)
-        else:
-            u, idx, _ = policy.sample(obs, generator)
-            u, dur = u.clamp(-1.0, 1.0), idx + 1
-        duration = None if env.fixed_hold is not None else (torch.ones_like(dur) if fixed else dur)
-        obs, _, term, trunc, info = env.step(u, duration)
-        new = (term | trunc) & ~done_once
-        for k, key in (("return", "episode_return"), ("length", "episode_length"), ("queries", "episode_queries"),
-                       ("query_ratio", "episode_query_ratio")):
-            out[k] = torch.where(new, info[key].to(torch.float64), out[k])
-        done_once |= new
-    out["return_penalized"] = penalize(out["return"], out["queries"], cost)
-    out["mean_hold"] = out["length"] / out["queries"]
-    return out

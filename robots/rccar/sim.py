@@ -1,8 +1,8 @@
-"""RC-car dynamics: the ETH drift car's blended kinematic / Pacejka model, batched in torch.
+"""RC-car simulator: the ETH drift car's blended kinematic / Pacejka model, batched in torch.
 
 One call of :func:`step` advances N cars by one control period (dt = 1/30 s) with a fixed chain of
 tensor operations (no Python loop over cars). The model, its parameters and the integrator follow
-the authors' simulator exactly (see ``shared/reference/rccar.md``):
+the authors' simulator exactly:
 
 * the stored state is ``[p_x, p_y, theta, v_x, v_y, omega]`` with **world-frame** velocities;
 * per step the velocity is rotated into the body frame by ``-(theta + angle_offset)``, integrated

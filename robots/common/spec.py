@@ -1,0 +1,109 @@
+"""The per-robot contract: what a ``robots/<name>/`` package hands to the generic CLI and trainer.
+
+A robot package exports one :class:`RobotSpec` as ``SPEC``; ``tarc`` finds it, so every robot gets
+
+    tarc <name> train ...     flags from the fields of ``spec.train_config`` (plus --out, --resume, ...)
+    tarc <name> eval ...      ``spec.eval``, a :class:`Command`
+    tarc <name> <cmd> ...     every further :class:`Command` of ``spec.commands`` (e.g. an export)
+
+without the CLI naming any robot. The train config subclasses :class:`TrainConfig`: a dataclass
+whose fields are the run's settings (``seed`` and ``steps`` at least) and whose ``label`` names the
+method; ``make_env(cfg, gamma)`` builds its ``TimeAdaptiveVecEnv`` and ``ppo_config(cfg)`` its PPO
+preset (``tarc_core.ppo.PPOConfig``, query cost c and budget K included).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from robots.common.flags import int_at_least, nonneg_float, option
+
+__all__ = ["TrainConfig", "EvalOptions", "Command", "RobotSpec"]
+
+
+class TrainConfig:
+    """Base of a robot's train-config dataclass: serialisation and the run-folder record."""
+
+    ROBOT: ClassVar[str]
+    """CLI name of the robot (``tarc <ROBOT> train``)."""
+    RUN_CONFIG: ClassVar[str]
+    """File in the run folder that records the config (how to rebuild the env for eval and resume)."""
+    RESUME_OVERRIDES: ClassVar[tuple[str, ...]] = ("steps",)
+    """Fields a ``--resume`` takes from the new command line; all others come from the run folder."""
+
+    seed: int
+    steps: int
+
+    @property
+    def label(self) -> str:
+        """Method name for tables and messages (e.g. ``TARC-4``)."""
+        raise NotImplementedError
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]):
+        """The config from a dict (e.g. a run record); keys that are not fields are ignored."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    def record(self) -> dict[str, Any]:
+        """What the run folder's ``RUN_CONFIG`` stores (the fields, the label and derived settings)."""
+        return {**self.to_dict(), "label": self.label}
+
+
+@dataclass
+class EvalOptions:
+    """The flags every robot's ``eval`` has; a robot subclasses it to add its own (and may redeclare a
+    field to change its default)."""
+
+    checkpoint: str = option(help="run directory or its checkpoint.pt")
+    episodes: int = option(100, "evaluation episodes, one per parallel env (default: 100)",
+                           parse=int_at_least("episodes", 1))
+    cost: float = option(0.1, "c for the penalised reward, the same for every method (default: 0.1)",
+                         parse=nonneg_float("cost"))
+    seed: int | None = option(None, "evaluation set seed (default: the robot's fixed evaluation set)",
+                              parse=int_at_least("seed", 0))
+    stochastic: bool = option(False, "sample actions instead of the policy mode")
+    out: str | None = option(None, "directory for the results (default: <run>/eval)")
+
+
+@dataclass(frozen=True)
+class Command:
+    """A robot subcommand: its options dataclass (fields -> flags, :mod:`robots.common.flags`) and
+    ``run(options) -> str``, which does the work and returns the one-line summary to print. A
+    ``ValueError`` / ``FileNotFoundError`` / ``FileExistsError`` it raises becomes a one-line CLI error."""
+
+    name: str
+    help: str
+    options: type
+    run: Callable[[Any], str]
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """Everything ``tarc`` needs of one robot (module docstring)."""
+
+    help: str
+    """One line for ``tarc --help``."""
+    train_config: type[TrainConfig]
+    make_env: Callable[..., Any]
+    """``make_env(cfg, gamma, **robot_options) -> TimeAdaptiveVecEnv`` (training env by default)."""
+    ppo_config: Callable[..., Any]
+    """``ppo_config(cfg, **overrides) -> PPOConfig``: the robot's PPO preset for this run."""
+    eval: Command
+    commands: tuple[Command, ...] = ()
+    """Further subcommands, e.g. a policy export."""
+
+    @property
+    def name(self) -> str:
+        return self.train_config.ROBOT
+
+    def __post_init__(self) -> None:
+        names = ["train", self.eval.name, *(c.name for c in self.commands)]
+        if len(set(names)) != len(names):
+            raise ValueError(f"robot {self.name!r}: duplicate subcommands in {names}")

@@ -1,0 +1,122 @@
+"""An RC-car training run: its settings (the ``tarc rccar train`` flags), PPO preset and env.
+
+Variants (paper section 4 and appendix C):
+
+* ``tarc``: the time-adaptive policy, duration in {1..max_hold} (TARC-i, f_min = 30 / i Hz), the
+  episode time t / T in the observation, per-decision reward R = sum_j gamma^j r_j - c (eq. 3) with
+  a fixed query cost c (soft constraint) or, given a budget K, c tuned by dual ascent (eq. 4);
+* ``fixed``: PPO at a fixed rate of 30, 10 or 7.5 Hz (action repeat 1, 3 or 4), the same network,
+  reward and per-step discount, no time feature and no query cost (every decision is a query, so a
+  constant c would not change the optimal policy).
+
+Data flows env -> wrapper -> agent -> trainer: :func:`make_env` builds ``RCCarVecEnv`` inside a
+``TimeAdaptiveVecEnv`` (unpenalised eq.-3 sums); :func:`make_ppo_config` gives the runner c and K;
+``robots.common.run.train`` trains the run into its folder.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from robots.common.flags import int_at_least, nonneg_float, one_of, option, unit_budget
+from robots.common.spec import TrainConfig
+from robots.rccar.env import RCCarEnvConfig, RCCarVecEnv
+from robots.rccar.sim import DT
+from tarc_core.ppo import PPOConfig
+from tarc_core.wrappers import TimeAdaptiveVecEnv
+
+__all__ = ["F_MAX", "RATES", "VARIANTS", "RUN_CONFIG", "RCCarTrainConfig", "make_env", "make_ppo_config"]
+
+F_MAX = 1.0 / DT
+RATES: dict[float, int] = {30.0: 1, 10.0: 3, 7.5: 4}
+"""Fixed control rates of the paper's baselines (Hz) and their action repeat at f_max = 30 Hz."""
+VARIANTS = ("tarc", "fixed")
+RUN_CONFIG = "rccar.json"
+
+
+@dataclass
+class RCCarTrainConfig(TrainConfig):
+    """One RC-car training run. Defaults are the paper's TARC-4 setting (appendix B)."""
+
+    ROBOT: ClassVar[str] = "rccar"
+    RUN_CONFIG: ClassVar[str] = RUN_CONFIG
+    RESUME_OVERRIDES: ClassVar[tuple[str, ...]] = ("steps", "compile")
+
+    variant: str = option("tarc", "tarc: time-adaptive (action + hold); fixed: PPO at --rate (default: tarc)",
+                          choices=VARIANTS)
+    max_hold: int = option(4, "TARC-i: largest hold i; the paper uses 4, 5, 10 (default: 4)",
+                           parse=int_at_least("max-hold", 1))
+    cost: float = option(0.1, "soft constraint: query cost c per decision (default: 0.1); with --budget the "
+                         "initial lambda", parse=nonneg_float("cost"), group="constraint")
+    budget: float | None = option(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "
+                                  "ascent (eq. 4)", parse=unit_budget, group="constraint")
+    rate: float = option(30.0, "fixed variant: 30, 10 or 7.5 Hz (default: 30)", parse=one_of("rate", RATES, "Hz"))
+    seed: int = option(0, "training seed (default: 0)", parse=int_at_least("seed", 0))
+    steps: int = option(75_000_000, "env steps at 30 Hz (default: the paper's 75000000)",
+                        parse=int_at_least("steps", 1))
+    num_envs: int = option(2048, "parallel cars (default: 2048)", parse=int_at_least("envs", 1), flag="envs")
+    compile: bool = option(True, "skip torch.compile of the simulator step (compiled: much faster for "
+                           "thousands of cars)")
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; allowed: {', '.join(VARIANTS)}")
+        if int(self.max_hold) != self.max_hold or self.max_hold < 1:
+            raise ValueError(f"max-hold must be an integer >= 1, got {self.max_hold!r}")
+        if not (isinstance(self.cost, (int, float)) and math.isfinite(self.cost)) or self.cost < 0:
+            raise ValueError(f"cost must be a finite number >= 0, got {self.cost!r}")
+        if self.budget is not None and not 0.0 < self.budget <= 1.0:
+            raise ValueError(f"budget K must be in (0, 1], got {self.budget!r}")
+        if float(self.rate) not in RATES:
+            raise ValueError(f"rate must be one of {', '.join(f'{r:g}' for r in RATES)} Hz, got {self.rate!r}")
+        if self.variant == "fixed" and self.budget is not None:
+            raise ValueError("--budget applies to --variant tarc only (a fixed-rate policy cannot change its rate)")
+        if int(self.steps) < 1:
+            raise ValueError(f"steps must be >= 1, got {self.steps!r}")
+        if int(self.num_envs) < 1:
+            raise ValueError(f"envs must be >= 1, got {self.num_envs!r}")
+        self.max_hold, self.rate, self.steps, self.num_envs = int(self.max_hold), float(self.rate), int(self.steps), int(self.num_envs)
+
+    @property
+    def fixed_hold(self) -> int | None:
+        return RATES[self.rate] if self.variant == "fixed" else None
+
+    @property
+    def label(self) -> str:
+        """Paper-style method name: TARC-4, TARC-4 (K=0.6), PPO-10Hz."""
+        if self.variant == "fixed":
+            return f"PPO-{self.rate:g}Hz"
+        return f"TARC-{self.max_hold}" + (f" (K={self.budget:g})" if self.budget is not None else "")
+
+    def record(self) -> dict[str, Any]:
+        return {**super().record(), "fixed_hold": self.fixed_hold}
+
+
+def make_env(cfg: RCCarTrainConfig, gamma: float, num_envs: int | None = None, starts: str = "train",
+             seed: int | None = None, record: bool = False, compile: bool | None = None,
+             domain_randomization: bool = True) -> TimeAdaptiveVecEnv:
+    """The training (or, with ``starts="eval"``, evaluation) env of a run: RCCarVecEnv inside the
+    time-adaptive wrapper configured for the variant."""
+    env_cfg = RCCarEnvConfig(num_envs=num_envs or cfg.num_envs, starts=starts, record=record,
+                             compile=cfg.compile if compile is None else compile,
+                             domain_randomization=domain_randomization)
+    base = RCCarVecEnv(env_cfg, seed=cfg.seed if seed is None else seed)
+    fixed = cfg.fixed_hold
+    return TimeAdaptiveVecEnv(base, max_hold=fixed or cfg.max_hold, gamma=gamma, time_feature=fixed is None,
+                              fixed_hold=fixed)
+
+
+def make_ppo_config(cfg: RCCarTrainConfig, **overrides: Any) -> PPOConfig:
+    """The paper's RC-car PPO settings (``PPOConfig`` defaults) for this run, with the query cost c
+    (0 for the fixed-rate baselines) and budget K. With fewer cars than the paper's 2048 the batch
+    shrinks with them, keeping the paper's 16 unrolls of every env per training step
+    (1024 x 32 / 2048) and its 32 minibatches: batch_size = num_envs / 2."""
+    ppo = dict(num_envs=cfg.num_envs, total_env_steps=cfg.steps, seed=cfg.seed,
+               cost=0.0 if cfg.variant == "fixed" else cfg.cost, budget=cfg.budget)
+    if cfg.num_envs != PPOConfig.num_envs:  # keep the sequences per training step a multiple of the envs
+        ppo["num_minibatches"] = max(1, min(PPOConfig.num_minibatches, cfg.num_envs))
+        ppo["batch_size"] = max(1, cfg.num_envs * 16 // ppo["num_minibatches"])
+    ppo.update(overrides)
+    return PPOConfig(**ppo)

@@ -1,0 +1,31 @@
+"""The gymnasium ids of the robot envs, registered in one place.
+
+Importing this module registers every id (gymnasium >= 1.0 has no plugin hook that would do it on
+``import gymnasium``), so a fresh interpreter makes an env with the module in the id::
+
+    gym.make("robots.registration:TARC/RCCarPark-v0")
+
+or, after ``import robots.registration`` (or importing any robot package), ``gym.make("TARC/RCCarPark-v0")``.
+Entry points are strings, so registering imports no simulator.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+__all__ = ["ENV_SPECS", "register_envs"]
+
+ENV_SPECS: dict[str, dict] = {
+    "TARC/RCCarPark-v0": {"entry_point": "robots.rccar.env:RCCarGymEnv", "max_episode_steps": 200},
+}
+"""id -> ``gymnasium.register`` arguments of every robot env."""
+
+
+def register_envs() -> None:
+    """Register every id of :data:`ENV_SPECS` that gymnasium does not know yet (safe to call again)."""
+    for env_id, kwargs in ENV_SPECS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, **kwargs)
+
+
+register_envs()
