@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import compare, dispatch, fmt, seed_summary, spawn_workers, work_through, write_json
+from benchmarks.study import compare, dispatch, fmt, run_plan, seed_summary, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "rccar_runs"
@@ -89,14 +89,16 @@ def _done(run: Run, steps: int) -> bool:
 
 def run_one(run: Run, steps: int, envs: int, work: Path, eval_episodes: int, plot: bool) -> dict[str, Any]:
     """Train (or resume) one run, evaluate it and write ``RUNS/<name>.json``."""
+    from robots.common.run import train
+    from robots.rccar import SPEC
+    from robots.rccar.config import RCCarTrainConfig
     from robots.rccar.eval import evaluate, plot_episode
-    from robots.rccar.train import RCCarTrainConfig, train
 
     cfg = RCCarTrainConfig(steps=steps, num_envs=envs, **run.cfg)
     out = work / run.name
     resume = (out / "checkpoint.pt").is_file()
     t0 = time.time()
-    summary = train(cfg, out, resume=resume, progress=False)
+    summary = train(SPEC, cfg, out, resume=resume, progress=False)
     train_s = time.time() - t0
     res = evaluate(out, episodes=eval_episodes)
     trace = res.pop("trace")
@@ -127,7 +129,8 @@ def eval_train_starts(run_dir: Path, episodes: int) -> dict[str, Any]:
     return {k: v for k, v in res.items() if k not in ("per_episode", "checkpoint")}
 
 
-def worker(args) -> None:
+def run_all(args) -> None:
+    """Every run of the plan not yet done, ``--workers`` at a time on Ray (``--address``: a running cluster)."""
     work = Path(args.work).expanduser()
     only = set(args.only.split(",")) if args.only else None
     runs = [r for r in plan() if not only or r.group in only]
@@ -137,22 +140,8 @@ def worker(args) -> None:
         return (f"unpenalised {ev['unpenalized_reward']:.1f}, {ev['control_frequency_hz']:.2f} Hz, "
                 f"parked {100 * ev['parked_fraction']:.0f}%")
 
-    work_through(runs, work, lambda r: _done(r, args.steps),
-                 lambda r: run_one(r, args.steps, args.envs, work, args.eval_episodes, plot=not args.no_plot), describe)
-
-
-def run_all(args) -> None:
-    """Start ``--workers`` worker processes that share the plan through lock files."""
-    if args.workers == 1:
-        worker(args)
-        return
-    argv = ["--steps", str(args.steps), "--envs", str(args.envs), "--work", args.work,
-            "--eval-episodes", str(args.eval_episodes)]
-    if args.only:
-        argv += ["--only", args.only]
-    if args.no_plot:
-        argv.append("--no-plot")
-    spawn_workers("benchmarks.rccar_study", argv, args.workers, "rccar_study")
+    run_plan(runs, lambda r: run_one(r, args.steps, args.envs, work, args.eval_episodes, plot=not args.no_plot),
+             lambda r: _done(r, args.steps), describe, workers=args.workers, address=args.address)
 
 
 # --- aggregation --------------------------------------------------------------------------------------
@@ -474,23 +463,24 @@ def _plot_budget(rows: list[dict[str, Any]], ppo30: dict[str, Any] | None) -> No
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.rccar_study", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("run", "worker"):
-        r = sub.add_parser(name)
-        r.add_argument("--steps", type=int, default=3_000_000, help="env steps per run (paper: 75M)")
-        r.add_argument("--envs", type=int, default=256, help="parallel cars per run (paper: 2048)")
-        r.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
-        r.add_argument("--eval-episodes", type=int, default=100)
-        r.add_argument("--only", default=None, help="comma list of groups: main,budget,cost")
-        r.add_argument("--no-plot", action="store_true")
-        if name == "run":
-            r.add_argument("--workers", type=int, default=2)
+    r = sub.add_parser("run")
+    r.add_argument("--steps", type=int, default=3_000_000, help="env steps per run (paper: 75M)")
+    r.add_argument("--envs", type=int, default=256, help="parallel cars per run (paper: 2048)")
+    r.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
+    r.add_argument("--eval-episodes", type=int, default=100)
+    r.add_argument("--only", default=None, help="comma list of groups: main,budget,cost")
+    r.add_argument("--no-plot", action="store_true")
+    r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
+    r.add_argument("--address", default=None, help="a running Ray cluster (`ray start --head`); default: a local one")
     ag = sub.add_parser("aggregate")
     ag.add_argument("--work", default=DEFAULT_WORK)
     ag.add_argument("--eval-episodes", type=int, default=100)
     args = p.parse_args(argv)
-    if args.cmd in ("run", "worker") and (args.steps < 1 or args.envs < 1):
+    if args.cmd == "run" and (args.steps < 1 or args.envs < 1):
         p.error(f"--steps and --envs must be >= 1, got {args.steps} and {args.envs}")
-    dispatch(args, run_all, worker, aggregate)
+    if args.cmd == "run" and args.workers < 1:
+        p.error(f"--workers must be >= 1, got {args.workers}")
+    dispatch(args, run_all, aggregate)
 
 
 if __name__ == "__main__":

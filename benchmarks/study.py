@@ -1,10 +1,15 @@
 """What the run-by-run studies (``rccar_study``, ``vla_study``) share.
 
-A study is a plan of named runs. ``run`` starts worker processes that walk the plan and claim runs
-through lock files, so two workers never train the same run and a killed study resumes where it
-stopped; each finished run writes one small JSON (atomically) that is committed, and ``aggregate``
-builds the tables from whatever JSONs exist. Statistics use the seed as the unit (paper, section 5):
-bootstrap CIs over seeds, the exact permutation test and TOST at 5 % of the baseline mean.
+A study is a plan of named runs. ``run`` trains the runs of the plan that are not done on Ray
+(``run_plan``): a local Ray instance with ``--workers`` CPUs by default, or an existing cluster with
+``--address`` (``ray start --head`` ...; every node then needs the repository and the work folder at
+the same paths, a shared filesystem). Each run takes one CPU and one torch thread; each finished
+run writes one small JSON (atomically) as soon as it finishes, and that JSON is what is committed;
+runs whose JSON exists are skipped and an interrupted run resumes from its own checkpoint in the
+work folder, so a killed study resumes where it stopped (one ``run`` per study at a time).
+``aggregate`` builds the tables from whatever JSONs exist. Statistics use the seed as the unit
+(paper, section 5): bootstrap CIs over seeds, the exact permutation test and TOST at 5 % of the
+baseline mean.
 """
 
 from __future__ import annotations
@@ -12,37 +17,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
-__all__ = ["claim", "release", "write_json", "spawn_workers", "work_through", "dispatch", "ci", "compare", "seed_summary", "fmt"]
-
-
-def claim(work: Path, name: str) -> bool:
-    """Claim run ``name`` for this process (an O_EXCL lock file holding the pid; stale locks are taken over)."""
-    lock = work / "locks" / f"{name}.lock"
-    lock.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            os.write(fd, str(os.getpid()).encode())
-            os.close(fd)
-            return True
-        except FileExistsError:
-            try:
-                pid = int(lock.read_text() or 0)
-                os.kill(pid, 0)
-                return False  # another live worker has it
-            except (ValueError, ProcessLookupError, PermissionError):
-                lock.unlink(missing_ok=True)
-    return False
-
-
-def release(work: Path, name: str) -> None:
-    (work / "locks" / f"{name}.lock").unlink(missing_ok=True)
+__all__ = ["run_plan", "write_json", "dispatch", "ci", "compare", "seed_summary", "fmt"]
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -53,54 +32,70 @@ def write_json(path: Path, obj: Any) -> None:
     os.replace(tmp, path)
 
 
-def spawn_workers(module: str, argv: list[str], workers: int, name: str) -> None:
-    """Start ``workers`` processes ``python -m module worker argv...`` (one torch thread each) and wait."""
-    cmd = [sys.executable, "-m", module, "worker", *argv]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    procs = []
-    for _ in range(workers):
-        procs.append(subprocess.Popen(cmd, env=env))
-        time.sleep(2.0)
-    codes = [p.wait() for p in procs]
-    if any(codes):
-        raise SystemExit(f"{name}: a worker failed (exit codes {codes})")
-
-
-def work_through(runs, work: Path, done, train, describe) -> None:
-    """The worker loop: train (``train(run)`` -> record) every run of the plan that is not ``done`` and
-    not claimed by another worker, one torch thread; a failed run is reported, left unclaimed and
-    retried by the next ``run``; ``describe(record)`` is the one-line result printed."""
+def _train_one(train: Callable[[Any], dict[str, Any]], run: Any) -> tuple[dict[str, Any], float]:
+    """One run inside a Ray worker: one torch thread (``OMP_NUM_THREADS=1`` comes from the runtime env)."""
     import torch
 
     torch.set_num_threads(1)
-    for run in runs:
-        if done(run) or not claim(work, run.name):
-            continue
-        try:
-            if done(run):  # finished by another worker between the check and the claim
-                continue
-            t = time.time()
+    t = time.time()
+    return train(run), time.time() - t
+
+
+def run_plan(runs: Sequence[Any], train: Callable[[Any], dict[str, Any]], done: Callable[[Any], bool],
+             describe: Callable[[dict[str, Any]], str], workers: int = 2, address: str | None = None,
+             log_to_driver: bool = True) -> list[str]:
+    """Train (``train(run)`` -> record, which writes the run's JSON) every run of the plan that is not
+    ``done``, at most ``workers`` at a time and started in plan order, as Ray tasks of one CPU each.
+
+    ``address`` attaches to a running Ray cluster instead of starting a local one (an already
+    initialised Ray is used as it is). Prints one line per finished run (``describe(record)``); a
+    failed run is reported with its traceback and does not stop the others. Returns the names of the
+    failed runs (the next ``run`` retries them).
+    """
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    pending = [r for r in runs if not done(r)]
+    if not pending:
+        return []
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        env = {"env_vars": {"OMP_NUM_THREADS": "1"}}
+        local = {} if address else {"num_cpus": workers}
+        ray.init(address=address or "local", include_dashboard=False, log_to_driver=log_to_driver,
+                 logging_level="WARNING", runtime_env=env, **local)
+    task = ray.remote(num_cpus=1, max_retries=0)(_train_one)
+    failed: list[str] = []
+    try:
+        queue, running = list(pending), {}
+        while queue or running:
+            while queue and len(running) < workers:
+                run = queue.pop(0)
+                running[task.remote(train, run)] = run
+            (ref,), _ = ray.wait(list(running), num_returns=1)
+            run = running.pop(ref)
+            stamp = time.strftime("%H:%M:%S")
             try:
-                rec = train(run)
-            except Exception:  # one failed run must not stop the study
-                import traceback
-
-                print(f"[{time.strftime('%H:%M:%S')}] {run.name} FAILED:\n{traceback.format_exc()}", flush=True)
+                rec, seconds = ray.get(ref)
+            except Exception as err:  # one failed run must not stop the study
+                failed.append(run.name)
+                print(f"[{stamp}] {run.name} FAILED:\n{err}", flush=True)  # a task error carries its traceback
                 continue
-            print(f"[{time.strftime('%H:%M:%S')}] {run.name}: {time.time() - t:.0f}s, {describe(rec)}", flush=True)
-        finally:
-            release(work, run.name)
+            print(f"[{stamp}] {run.name}: {seconds:.0f}s, {describe(rec)}", flush=True)
+    finally:
+        if started:
+            ray.shutdown()
+    if failed:
+        print(f"{len(failed)} of {len(pending)} runs failed ({', '.join(failed)}); `run` again retries them", flush=True)
+    return failed
 
 
-def dispatch(args, run_all, worker, aggregate) -> None:
-    """``run``: all workers, then the aggregation; ``worker``: one worker; ``aggregate``: tables and plots."""
+def dispatch(args, run_all, aggregate) -> None:
+    """``run``: every run of the plan, then the aggregation; ``aggregate``: tables and plots."""
     if args.cmd == "run":
         run_all(args)
-        aggregate(args)
-    elif args.cmd == "worker":
-        worker(args)
-    else:
-        aggregate(args)
+    aggregate(args)
 
 
 def ci(vals: list[float]) -> tuple[float, float]:

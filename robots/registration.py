@@ -1,11 +1,12 @@
 """The gymnasium ids of the robot envs, registered in one place.
 
-Importing this module registers every id (gymnasium >= 1.0 has no plugin hook that would do it on
-``import gymnasium``), so a fresh interpreter makes an env with the module in the id::
+Importing this module (``import robots`` does) registers every id (gymnasium >= 1.0 has no plugin
+hook that would do it on ``import gymnasium``), so a fresh interpreter makes an env with the package
+in the id::
 
-    gym.make("robots.registration:TARC/RCCarPark-v0")
+    gym.make("robots:TARC/RCCarPark-v0")
 
-or, after ``import robots.registration`` (or importing any robot package), ``gym.make("TARC/RCCarPark-v0")``.
+or, after ``import robots``, ``gym.make("TARC/RCCarPark-v0")``.
 Entry points are strings, so registering imports no simulator.
 """
 

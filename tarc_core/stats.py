@@ -1,19 +1,20 @@
-"""Seed-level statistics used to compare methods (section 4: 5 seeds per method).
+"""Seed-level statistics used to compare methods (section 4: 5 seeds per method), on ``scipy.stats``.
 
 Every test works on one number per seed (e.g. a seed's mean evaluation return):
 
 * ``bootstrap_ci``: percentile bootstrap confidence interval of the mean over seeds (or of the
-  difference of two groups' means).
-* ``permutation_test``: exact two-sided permutation test on the difference of per-seed means; all
-  C(n_a + n_b, n_a) relabelings are enumerated, so with 5 vs 5 seeds the smallest p is 2/252 = 0.0079.
-* ``tost``: two one-sided Welch t-tests (TOST) for equivalence within +- margin, the margin being 5 %
-  of the baseline mean by default.
+  difference of two groups' means), ``scipy.stats.bootstrap``.
+* ``permutation_test``: exact two-sided permutation test on the difference of per-seed means,
+  ``scipy.stats.permutation_test``; all C(n_a + n_b, n_a) relabelings are enumerated, so with 5 vs 5
+  seeds the smallest p is 2/252 = 0.0079.
+* ``tost``: two one-sided Welch t-tests (TOST, ``scipy.stats.ttest_ind``) for equivalence within
+  +- margin, the margin being 5 % of the baseline mean by default.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,19 +32,29 @@ def _seeds(x, name: str) -> np.ndarray:
     return a
 
 
+def _mean(x, axis=-1):
+    return np.mean(x, axis=axis)
+
+
+def _mean_diff(x, y, axis=-1):
+    return np.mean(x, axis=axis) - np.mean(y, axis=axis)
+
+
+def _abs_mean_diff(x, y, axis=-1):
+    return np.abs(np.mean(x, axis=axis) - np.mean(y, axis=axis))
+
+
 def bootstrap_ci(a, b=None, confidence: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> tuple[float, float]:
     """Percentile bootstrap CI over seeds of mean(a), or of mean(a) - mean(b) when ``b`` is given
-    (each group resampled with replacement on its own)."""
+    (each group resampled with replacement on its own, ``a`` first, from ``default_rng(seed)``)."""
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    x = _seeds(a, "a")
-    rng = np.random.default_rng(seed)
-    stat = x[rng.integers(0, x.size, (n_boot, x.size))].mean(1)
-    if b is not None:
-        y = _seeds(b, "b")
-        stat = stat - y[rng.integers(0, y.size, (n_boot, y.size))].mean(1)
-    lo, hi = np.quantile(stat, [(1 - confidence) / 2, (1 + confidence) / 2])
-    return float(lo), float(hi)
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    data = (_seeds(a, "a"),) if b is None else (_seeds(a, "a"), _seeds(b, "b"))
+    res = _st.bootstrap(data, _mean if b is None else _mean_diff, n_resamples=n_boot, confidence_level=confidence,
+                        method="percentile", vectorized=True, rng=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
 def permutation_test(a, b, max_enumerations: int = 2_000_000) -> float:
@@ -54,20 +65,12 @@ def permutation_test(a, b, max_enumerations: int = 2_000_000) -> float:
     smallest p is 2 / C(n_a + n_b, n_a) (2/252 for 5 vs 5).
     """
     x, y = _seeds(a, "a"), _seeds(b, "b")
-    pooled = np.concatenate([x, y])
-    n, na = pooled.size, x.size
-    total = math.comb(n, na)
+    total = math.comb(x.size + y.size, x.size)
     if total > max_enumerations:
         raise ValueError(f"exact test needs {total} relabelings (> max_enumerations={max_enumerations})")
-    idx = np.array(list(itertools.combinations(range(n), na)))
-    mask = np.zeros((total, n), dtype=bool)
-    mask[np.arange(total)[:, None], idx] = True
-    s = pooled.sum()
-    sum_a = (mask * pooled).sum(1)
-    diffs = np.abs(sum_a / na - (s - sum_a) / (n - na))
-    observed = abs(x.mean() - y.mean())
-    tol = 1e-12 * max(1.0, np.abs(pooled).max())
-    return float(np.count_nonzero(diffs >= observed - tol) / total)
+    res = _st.permutation_test((x, y), _abs_mean_diff, permutation_type="independent", vectorized=True,
+                               n_resamples=np.inf, alternative="greater")
+    return float(res.pvalue)
 
 
 @dataclass(frozen=True)
@@ -94,16 +97,17 @@ def tost(a, b, margin: float | None = None, margin_frac: float = 0.05, alpha: fl
     m = float(margin) if margin is not None else margin_frac * abs(y.mean())
     if not m > 0:
         raise ValueError(f"equivalence margin must be > 0, got {m}")
-    va, vb = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
-    se = math.sqrt(va + vb)
     diff = float(x.mean() - y.mean())
-    if se == 0.0:
+    if x.var(ddof=1) == 0.0 and y.var(ddof=1) == 0.0:  # no spread: Welch's t is undefined, decide on diff
         inside = abs(diff) < m
         p = 0.0 if inside else 1.0
         return TOSTResult(diff, m, p, p, p, (diff, diff), inside)
-    df = (va + vb) ** 2 / (va**2 / (x.size - 1) + vb**2 / (y.size - 1))
-    p_lower = float(_st.t.sf((diff + m) / se, df))
-    p_upper = float(_st.t.cdf((diff - m) / se, df))
-    half = float(_st.t.ppf(1 - alpha, df)) * se
+    with warnings.catch_warnings():
+        # one group may be exactly constant (e.g. every seed succeeds): its variance 0 is exact, yet scipy's
+        # nearly-identical-data check warns about it
+        warnings.filterwarnings("ignore", "Precision loss occurred in moment calculation", RuntimeWarning)
+        p_lower = float(_st.ttest_ind(x + m, y, equal_var=False, alternative="greater").pvalue)
+        p_upper = float(_st.ttest_ind(x - m, y, equal_var=False, alternative="less").pvalue)
+        ci = _st.ttest_ind(x, y, equal_var=False).confidence_interval(1 - 2 * alpha)
     p = max(p_lower, p_upper)
-    return TOSTResult(diff, m, p_lower, p_upper, p, (diff - half, diff + half), p < alpha)
+    return TOSTResult(diff, m, p_lower, p_upper, p, (float(ci.low), float(ci.high)), p < alpha)

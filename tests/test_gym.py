@@ -26,7 +26,7 @@ def _fresh_python(code: str) -> subprocess.CompletedProcess:
 def test_id_resolves_in_a_fresh_interpreter_without_importing_robots():
     code = (
         "import sys, gymnasium as gym\n"
-        "env = gym.make('robots.registration:TARC/RCCarPark-v0')\n"
+        "env = gym.make('robots:TARC/RCCarPark-v0')\n"
         "obs, _ = env.reset(seed=0)\n"
         "assert obs.shape == (13,) and env.spec.max_episode_steps == 200, (obs.shape, env.spec)\n"
         "env.step(env.action_space.sample())\n"

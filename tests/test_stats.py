@@ -57,3 +57,31 @@ def test_bad_input_messages():
         permutation_test([1.0], [2.0, 3.0])
     with pytest.raises(ValueError, match="non-finite"):
         tost([1.0, np.nan], [1.0, 2.0])
+
+
+def test_bootstrap_ci_resamples_each_group_in_order_from_the_seed():
+    # the definition: default_rng(seed) draws a's resample indices, then b's; percentile interval of the means
+    a, b = np.array([3.0, 1.0, 4.0, 1.0, 5.0]), np.array([9.0, 2.0, 6.0, 5.0])
+    rng = np.random.default_rng(7)
+    diff = a[rng.integers(0, 5, (2000, 5))].mean(1) - b[rng.integers(0, 4, (2000, 4))].mean(1)
+    expected = np.quantile(diff, [0.05, 0.95])
+    assert bootstrap_ci(a, b, confidence=0.9, n_boot=2000, seed=7) == pytest.approx(tuple(expected), rel=1e-12)
+
+
+def test_tost_interval_is_the_welch_interval_at_1_minus_2_alpha():
+    a, b = np.array([10.0, 12.0, 11.0, 13.0]), np.array([9.0, 10.5, 11.0, 9.5, 10.0])
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+    half = st.t.ppf(0.9, df) * np.sqrt(va + vb)
+    res = tost(a, b, alpha=0.1)
+    d = a.mean() - b.mean()
+    assert res.ci == pytest.approx((d - half, d + half), rel=1e-12)
+    assert tost([2.0, 2.0], [2.0, 2.0], margin=0.1).equivalent  # no spread at all: decided on the difference
+
+
+def test_tost_with_one_constant_group_is_plain_welch(recwarn):
+    a, b = np.array([0.3, 0.5, 0.4]), np.array([1.0, 1.0, 1.0])  # e.g. the baseline succeeds on every seed
+    res = tost(a, b, margin=0.1)
+    se = a.std(ddof=1) / np.sqrt(3)  # the constant group adds no variance; Welch df = n_a - 1
+    assert res.p_lower == pytest.approx(st.t.sf((a.mean() - 1.0 + 0.1) / se, 2), rel=1e-9)
+    assert not res.equivalent and not [w for w in recwarn if "Precision loss" in str(w.message)]

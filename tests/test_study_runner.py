@@ -1,0 +1,104 @@
+"""``benchmarks.study.run_plan``: a plan of runs on a local Ray instance with 2 workers.
+
+The runs are a small seeded computation defined here that checkpoints and resumes like the studies'
+trainers (a random walk whose generator state is saved), so the scheduler's behaviour is checked
+exactly: every record written, finished runs skipped, failures reported without stopping the rest,
+a failed run resumed from its checkpoint by the next call.
+"""
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.study import run_plan, write_json
+
+STEPS = 40
+
+
+@dataclass(frozen=True)
+class Run:
+    name: str
+    seed: int
+    crash_once_at: int | None = None  # raise once after checkpointing this step (an interrupted run)
+    broken: bool = False              # always raises
+
+
+def train(run: Run, work: Path, runs: Path) -> dict:
+    """Resume from ``work/<name>/checkpoint.json`` if present, walk to STEPS, write ``runs/<name>.json``."""
+    out = work / run.name
+    ckpt = out / "checkpoint.json"
+    if run.broken:
+        raise ValueError(f"{run.name}: broken on purpose")
+    rng = np.random.default_rng(run.seed)
+    step, x, resumed_from = 0, 0.0, None
+    if ckpt.is_file():
+        state = json.loads(ckpt.read_text())
+        step, x, resumed_from = state["step"], state["x"], state["step"]
+        rng.bit_generator.state = state["rng"]
+    while step < STEPS:
+        x += float(rng.normal())
+        step += 1
+        write_json(ckpt, {"step": step, "x": x, "rng": rng.bit_generator.state})
+        if step == run.crash_once_at and not (out / "crashed").exists():
+            (out / "crashed").touch()
+            raise RuntimeError(f"{run.name}: interrupted at step {step}")
+    import torch
+
+    rec = {"name": run.name, "x": x, "resumed_from": resumed_from, "pid": os.getpid(),
+           "omp_threads": os.environ.get("OMP_NUM_THREADS"), "torch_threads": torch.get_num_threads()}
+    write_json(runs / f"{run.name}.json", rec)
+    return rec
+
+
+def uninterrupted(seed: int) -> float:
+    return float(np.random.default_rng(seed).normal(size=STEPS).cumsum()[-1])
+
+
+@pytest.fixture
+def ray_tmp(tmp_path_factory, monkeypatch):
+    """Ray's session folder under pytest's temp (short: Ray's socket paths have a length limit)."""
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path_factory.mktemp("ray")))
+
+
+def test_plan_on_ray_writes_every_record_skips_finished_and_survives_failures(tmp_path, ray_tmp, capsys):
+    work, runs = tmp_path / "work", tmp_path / "runs"
+    plan = [Run("a_s0", 0), Run("b_s1", 1), Run("crash_s2", 2, crash_once_at=15), Run("broken_s3", 3, broken=True),
+            Run("c_s4", 4)]
+
+    def go() -> list[str]:
+        return run_plan(plan, lambda r: train(r, work, runs), lambda r: (runs / f"{r.name}.json").is_file(),
+                        lambda rec: f"x {rec['x']:.3f}", workers=2, log_to_driver=False)
+
+    assert sorted(go()) == ["broken_s3", "crash_s2"]
+    out = capsys.readouterr().out
+    assert sorted(p.stem for p in runs.glob("*.json")) == ["a_s0", "b_s1", "c_s4"]
+    for name, seed in (("a_s0", 0), ("b_s1", 1), ("c_s4", 4)):
+        rec = json.loads((runs / f"{name}.json").read_text())
+        assert rec["x"] == pytest.approx(uninterrupted(seed), abs=1e-12) and rec["resumed_from"] is None
+        assert rec["pid"] != os.getpid() and rec["omp_threads"] == "1" and rec["torch_threads"] == 1
+        assert f"] {name}: " in out and f"x {rec['x']:.3f}" in out  # one line per finished run
+    assert "crash_s2 FAILED" in out and "interrupted at step 15" in out
+    assert "broken_s3 FAILED" in out and "broken on purpose" in out
+    assert "2 of 5 runs failed" in out
+
+    mtimes = {p.name: p.stat().st_mtime_ns for p in runs.glob("*.json")}
+    assert go() == ["broken_s3"]  # the finished runs are skipped, the interrupted one resumes
+    out = capsys.readouterr().out
+    assert {p.name: p.stat().st_mtime_ns for p in runs.glob("*.json") if p.name in mtimes} == mtimes
+    assert "a_s0" not in out and "b_s1" not in out and "] crash_s2: " in out
+    rec = json.loads((runs / "crash_s2.json").read_text())
+    assert rec["resumed_from"] == 15 and rec["x"] == uninterrupted(2)  # bit-identical to the run never cut
+    assert "1 of 2 runs failed (broken_s3)" in out
+
+
+def test_nothing_to_do_starts_nothing_and_bad_workers_is_refused(tmp_path):
+    import ray
+
+    assert run_plan([Run("a_s0", 0)], lambda r: train(r, tmp_path, tmp_path), lambda r: True, str, workers=2) == []
+    assert not ray.is_initialized()
+    with pytest.raises(ValueError, match="workers must be >= 1, got 0"):
+        run_plan([Run("a_s0", 0)], lambda r: train(r, tmp_path, tmp_path), lambda r: False, str, workers=0)
