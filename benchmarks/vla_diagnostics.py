@@ -69,8 +69,8 @@ def critic_by_length(run_dir: Path, states: int = 512, step: int = 5) -> dict[st
     import torch
     from safetensors.torch import load_file
 
-    from tarc_vla.checkpoint import latest_checkpoint
-    from tarc_vla.modeling_tarc import TarcPolicy, length_to_unit
+    from tarc_vla.policy.modeling_tarc import TarcPolicy, length_to_unit
+    from tarc_vla.training.checkpoint import latest_checkpoint
 
     ck = latest_checkpoint(run_dir)
     if ck is None:
@@ -119,7 +119,7 @@ def run_diagnostics(rec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     lengths = [v for _, v in sc.get("train/chunk_length_mean", [])]
     reward = "query" if cfg["dsrl"] else "step"
     cost = rec["train"]["final_cost"]
-    final_l = float(np.mean(lengths[-5:])) if lengths else float(cfg["qf"] or 20)
+    final_l = float(np.mean(lengths[-5:])) if lengths else float(rec["checkpoints"][-1]["chunk_length"]["mean"])
     fixed = failure_value(cfg["sac"]["gamma"], final_l, cost, reward)
     q = _tail(sc.get("sac/q", []))
     return {

@@ -1,8 +1,8 @@
-"""Full-size pi0 smoke run on the CPU: random weights, bf16, real LIBERO task 57 (issue #4; not in CI).
+"""Full-size pi0 smoke run on the CPU: random weights, bf16, real LIBERO task 57 (not in CI).
 
 Builds lerobot's full ``PI0Policy`` (PaliGemma 2B + Gemma 300M expert + SigLIP, ~4B parameters)
 with random weights -- the real checkpoint needs the Hub -- and the LIBERO features, wraps it in
-``tarc_vla.backbone.Pi0Backbone`` (the tiny model's local tokenizer stands in for PaliGemma's, which
+``tarc_vla.backbone.pi0.Pi0Backbone`` (the tiny model's local tokenizer stands in for PaliGemma's, which
 is on the Hub), then measures time and memory per query and, through tarc_vla's real trainer,
 runs one training decision and one evaluation episode. Needs ~10 GiB RAM (bf16) and ~5-10 min.
 
@@ -46,13 +46,13 @@ def _eval_summary(entry: dict) -> dict:
 def build_full_backbone(dtype: str, seed: int = 0, tiny: bool = False):
     """lerobot's full-size pi0 (random init, built directly in ``dtype`` to halve the peak) + processors.
 
-    ``tiny=True`` builds the same thing with tarc_vla.tiny's sizes: a one-minute check of this script.
+    ``tiny=True`` builds the same thing with tarc_vla.backbone.tiny's sizes: a one-minute check of this script.
     """
     from lerobot.policies.pi0 import PI0Policy
 
-    from tarc_vla.backbone import Pi0Backbone
-    from tarc_vla.tiny import TinyDims, build_tokenizer, libero_dataset_stats, libero_pi0_config, libero_task_strings
-    from tarc_vla.tiny import pi0_processors_with_tokenizer, tiny_dims
+    from tarc_vla.backbone.pi0 import Pi0Backbone
+    from tarc_vla.backbone.tiny import TinyDims, build_tokenizer, libero_dataset_stats, libero_pi0_config, libero_task_strings
+    from tarc_vla.backbone.tiny import pi0_processors_with_tokenizer, tiny_dims
 
     config = libero_pi0_config("cpu", dtype)
     torch.manual_seed(seed)
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{result['after_build']['rss_gib']:.1f} GiB resident", flush=True)
     save()
 
-    from tarc_vla.libero_env import LiberoVecEnv
+    from tarc_vla.env.libero_env import LiberoVecEnv
 
     env = LiberoVecEnv(num_envs=1, seed=0)
     obs = env.reset()
@@ -131,10 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     save()
 
     if not args.no_trainer:
-        from tarc_vla.trainer import TrainConfig, Trainer
+        from tarc_vla.policy.configuration_tarc import TarcConfig
+        from tarc_vla.training.config import TrainConfig
+        from tarc_vla.training.trainer import Trainer
 
         with tempfile.TemporaryDirectory(prefix="tarc_full_smoke_") as tmp:
-            cfg = TrainConfig(base="tiny", steps=1, eval_every=1, eval_episodes=1, out=tmp, device="cpu")
+            cfg = TrainConfig(steps=1, eval_every=1, eval_episodes=1, out=tmp, policy=TarcConfig(base="tiny", device="cpu"))
             trainer = Trainer(cfg, env=env, backbone=backbone)  # the full pi0 drives every query
             calls0 = backbone.calls
             t = time.perf_counter()

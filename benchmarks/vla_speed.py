@@ -1,15 +1,15 @@
-"""VLA speed benchmark: per-query cost split and render-at-decision vs render-every-step (issue #4).
+"""VLA speed benchmark: per-query cost split and render-at-decision vs render-every-step.
 
 Per query (one TARC decision, batch 1) it times, side by side on the real LIBERO task-57 env:
   * the pi0 pass (``Pi0Backbone.sample_chunk``; the tiny lerobot pi0 here, full-size figures from
-    benchmarks/results/vla_pi0_full_smoke.json when that run exists, else vla.md's reference),
+    benchmarks/results/vla_pi0_full_smoke.json when that run exists, else an uncontended reference),
   * the steering forward (tarc_vla's real ``TarcPolicy`` actor on the 64x64 image + proprio),
   * the bookkeeping (chunk slicing, eq. 3's per-decision reward via ``tarc_core.smdp``),
   * the env hold of L actions,
 and runs the SAME action chunks in a second env that renders every step (``record_frames=True``)
 to compare env steps/s at L = 20 and L = 32 and to check that the decision frames are bit-identical.
 
-Targets (issue #4): steering + bookkeeping < 1% of the pi0 pass; >= 5x the render-every-step rate.
+Targets: steering + bookkeeping < 1% of the pi0 pass; >= 5x the render-every-step rate.
 
     python benchmarks/vla_speed.py [--holds 6] [--threads 1] [--out benchmarks/results]
 """
@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-#: Full-size pi0 on a 2-core CPU with random weights (vla.md), used when no full smoke run exists.
+#: Full-size pi0 on an idle 2-core CPU with random weights (seconds per query), the reference when no full
+#: smoke run exists and the uncontended figure the overhead is also compared with.
 FULL_PI0_REFERENCE_S = {"bfloat16": 7.5, "float32": 13.5}
 
 
@@ -36,11 +37,11 @@ def _median_ms(xs: list[float]) -> float:
 
 
 def run(holds: int, out: Path, seed: int = 0) -> dict:
-    from tarc_core.smdp import decision_rewards
-    from tarc_vla.backbone import Pi0Backbone
-    from tarc_vla.configuration_tarc import TarcConfig
-    from tarc_vla.libero_env import LiberoVecEnv, agentview_uint8
-    from tarc_vla.modeling_tarc import TarcPolicy, steering_observation
+    from tarc_core.smdp import decision_rewards, penalize
+    from tarc_vla.backbone.pi0 import Pi0Backbone
+    from tarc_vla.env.libero_env import LiberoVecEnv, agentview_uint8
+    from tarc_vla.policy.configuration_tarc import TarcConfig
+    from tarc_vla.policy.modeling_tarc import TarcPolicy, steering_observation
 
     torch.manual_seed(seed)
     load0 = os.getloadavg()
@@ -71,7 +72,8 @@ def run(holds: int, out: Path, seed: int = 0) -> dict:
             res = gated.run_chunks(actions, lengths, [True])
             t4 = time.perf_counter()
             rewards = torch.from_numpy(res.rewards.T.copy())  # time-major [T, N]
-            decision_rewards(rewards, torch.from_numpy(res.steps.clip(min=1))[None], gamma=0.999, cost=20.0)
+            hold_return, _ = decision_rewards(rewards, torch.from_numpy(res.steps.clip(min=1))[None], gamma=0.999)
+            penalize(hold_return, 1.0, 20.0)
             t5 = time.perf_counter()
             res_b = every.run_chunks(actions, lengths, [True])
             t6 = time.perf_counter()
@@ -125,7 +127,7 @@ def run(holds: int, out: Path, seed: int = 0) -> dict:
         full_src = (f"measured: {full_path.name} ({full['dtype']}, {len(full['seconds_per_query'])} queries, "
                     f"load average {full['loadavg_start'][0]:.1f} at its start)")
     else:
-        full_s, full_src = FULL_PI0_REFERENCE_S["bfloat16"], "reference: vla.md, bf16 on a 2-core CPU (not measured here)"
+        full_s, full_src = FULL_PI0_REFERENCE_S["bfloat16"], "reference: bf16 on an idle 2-core CPU (not measured here)"
     over = [r["steering_ms"] + r["bookkeeping_ms"] for r in rows.values()]
     result = {
         "benchmark": "vla_speed",
@@ -160,7 +162,7 @@ def plot(result: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    full = "pi0 (full, measured)" if result["full_pi0_source"].startswith("measured") else "pi0 (full, vla.md ref.)"
+    full = "pi0 (full, measured)" if result["full_pi0_source"].startswith("measured") else "pi0 (full, reference)"
     names = ["steering", "bookkeeping", "pi0 (tiny)", full, "env hold L=20", "env hold L=32"]
     r20, r32 = result["per_L"]["L20"], result["per_L"]["L32"]
     vals = [r20["steering_ms"], r20["bookkeeping_ms"], r20["pi0_tiny_ms"], 1e3 * result["full_pi0_seconds_per_query"],
@@ -211,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
               f"= {r['speedup_render_at_decision']:.1f}x")
     print(f"steering+bookkeeping = {result['steering_plus_bookkeeping_over_full_pi0_pct']:.3f}% of a full pi0 pass "
           f"({result['full_pi0_source']}); {result['steering_plus_bookkeeping_over_full_pi0_reference_pct']:.3f}% of "
-          f"vla.md's uncontended 7.5 s; {result['steering_plus_bookkeeping_over_tiny_pi0_pct']:.1f}% of the tiny pass")
+          f"the uncontended {FULL_PI0_REFERENCE_S['bfloat16']} s; {result['steering_plus_bookkeeping_over_tiny_pi0_pct']:.1f}% of the tiny pass")
     print(f"decision frames identical: {result['frames_identical_at_decisions']} ({result['decisions_checked']} decisions)")
     print(f"targets met: {result['targets_met']}")
     return 0

@@ -6,7 +6,7 @@
 ``BASE`` is a lerobot pi0 folder: the public ``lerobot/pi0_libero_finetuned`` where the Hub is
 reachable, here the small pi0 behaviour-cloned by ``tarc-vla pretrain`` (its success with i.i.d.
 noise is read from ``BASE/base_eval.json``, written by ``tarc-vla base-eval``). Every run is one
-``tarc_vla.trainer.Trainer`` (the code path of ``tarc-vla train``), the four methods differ only in
+``tarc_vla.training.trainer.Trainer`` (the code path of ``tarc-vla train``), the four methods differ only in
 its mode:
 
 * ``DSRL QF=20``: plain DSRL, fixed chunk length 20, reward -1 per query (the paper's baseline);
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import compare, dispatch, fmt, seed_summary, spawn_workers, work_through, write_json
+from benchmarks.study import compare, dispatch, fmt, run_plan, seed_summary, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "vla_runs"
@@ -70,13 +70,30 @@ def _done(run: Run, steps: int) -> bool:
 # --- running ------------------------------------------------------------------------------------------
 
 def train_config(run: Run, args, work: Path):
-    from tarc_core.sac import SACConfig
-    from tarc_vla.trainer import TrainConfig
+    """The run's nested TrainConfig: the study's settings, then the method's mode (``dsrl``, ``qf`` =
+    the policy's fixed chunk length, ``cost`` / ``budget`` = the budget's c / K)."""
+    from tarc_vla.settings import from_dict
+    from tarc_vla.training.config import TrainConfig
 
-    sac = SACConfig(utd=args.utd, batch_size=args.batch_size, warmup=args.warmup)
-    return TrainConfig(task=args.task, base=args.base, steps=args.steps, eval_every=args.eval_every,
-                       eval_episodes=args.eval_episodes, encoder=args.encoder, seed=run.seed,
-                       out=str(work / run.name), device="cpu", sac=sac, **run.mode)
+    mode = dict(run.mode)
+    policy = {"base": args.base, "encoder": args.encoder, "device": "cpu"}
+    if "qf" in mode:
+        policy["fixed_length"] = mode.pop("qf")
+    budget = {key: mode.pop(name) for name, key in (("cost", "cost"), ("budget", "k")) if name in mode}
+    return from_dict(TrainConfig, {
+        "task": args.task, "steps": args.steps, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+        "seed": run.seed, "out": str(work / run.name), **mode, "policy": policy, "budget": budget,
+        "sac": {"utd": args.utd, "batch_size": args.batch_size, "warmup": args.warmup}})
+
+
+def run_settings(config: dict[str, Any]) -> dict[str, Any]:
+    """The settings the study's note reports, from a run record's ``config`` (the run's nested
+    TrainConfig; the committed records written before the configs were nested hold them flat)."""
+    policy = config.get("policy")
+    if policy is None:
+        return {k: config[k] for k in ("eval_every", "eval_episodes", "encoder", "noise", "l_min", "l_max", "sac")}
+    return {"eval_every": config["eval_every"], "eval_episodes": config["eval_episodes"], "encoder": policy["encoder"],
+            "noise": policy["noise_shape"], "l_min": policy["l_min"], "l_max": policy["l_max"], "sac": config["sac"]}
 
 
 def _slim(ev: dict[str, Any]) -> dict[str, Any]:
@@ -108,8 +125,9 @@ def base_info(base: str) -> dict[str, Any]:
 
 def run_one(run: Run, args, work: Path) -> dict[str, Any]:
     """Train (or resume) one run; write ``RUNS/<name>.json`` with every checkpoint's evaluation."""
-    from tarc_vla.checkpoint import latest_checkpoint
-    from tarc_vla.trainer import Trainer
+    from tarc_vla.settings import to_dict
+    from tarc_vla.training.checkpoint import latest_checkpoint
+    from tarc_vla.training.trainer import Trainer
 
     cfg = train_config(run, args, work)
     trainer = Trainer(cfg, resume=latest_checkpoint(Path(cfg.out)) is not None)
@@ -118,19 +136,20 @@ def run_one(run: Run, args, work: Path) -> dict[str, Any]:
     finally:
         trainer.close()
     record = {
-        "name": run.name, "method": run.method, "seed": run.seed, "config": {**cfg.to_dict(), "out": None},
+        "name": run.name, "method": run.method, "seed": run.seed, "config": {**to_dict(trainer.cfg), "out": None},
         "base": base_info(args.base),
         "train": {"env_steps": trainer.env_steps, "decisions": trainer.decisions, "episodes": trainer.episodes,
                   "final_cost": trainer.cost, "wall_time_s": trainer.wall_time_s},  # summed over resumed sessions
         "checkpoints": [_slim(h) for h in history],
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    record["config"]["base"] = record["base"]["name"]
+    record["config"]["policy"]["base"] = record["base"]["name"]
     write_json(RUNS / f"{run.name}.json", record)
     return record
 
 
-def worker(args) -> None:
+def run_all(args) -> None:
+    """Every run of the plan not yet done, ``--workers`` at a time on Ray (``--address``: a running cluster)."""
     work = Path(args.work).expanduser()
     only = set(args.only.split(",")) if args.only else None
     runs = [r for r in plan(args.seeds) if not only or r.name.rsplit("_s", 1)[0] in only]
@@ -140,22 +159,8 @@ def worker(args) -> None:
         return (f"success {last['success_rate']:.2f}, pi0 calls/episode {last['pi0_calls_per_episode']:.1f}, "
                 f"L {last['chunk_length']['mean']:.1f}")
 
-    work_through(runs, work, lambda r: _done(r, args.steps), lambda r: run_one(r, args, work), describe)
-
-
-def _run_argv(args) -> list[str]:
-    argv = ["--base", args.base, "--steps", str(args.steps), "--eval-every", str(args.eval_every),
-            "--eval-episodes", str(args.eval_episodes), "--utd", str(args.utd), "--batch-size", str(args.batch_size),
-            "--warmup", str(args.warmup), "--encoder", args.encoder, "--task", str(args.task),
-            "--seeds", ",".join(map(str, args.seeds)), "--work", args.work]
-    return argv + (["--only", args.only] if args.only else [])
-
-
-def run_all(args) -> None:
-    if args.workers == 1:
-        worker(args)
-    else:
-        spawn_workers("benchmarks.vla_study", _run_argv(args), args.workers, "vla_study")
+    run_plan(runs, lambda r: run_one(r, args, work), lambda r: _done(r, args.steps), describe,
+             workers=args.workers, address=args.address)
 
 
 # --- aggregation --------------------------------------------------------------------------------------
@@ -261,8 +266,7 @@ def aggregate(args) -> dict[str, Any]:
                         f"~{DSRL_STEPS:,}; training wall-clock {np.min(wall) / 60:.0f}-{np.max(wall) / 60:.0f} min per run "
                         f"on one CPU thread (two runs in parallel on the shared 2-core machine)"),
         "base": [json.loads(b) for b in bases],
-        "settings": {k: recs[0]["config"][k] for k in ("eval_every", "eval_episodes", "encoder", "noise", "l_min", "l_max")}
-                    | {"sac": recs[0]["config"]["sac"]},
+        "settings": run_settings(recs[0]["config"]),
         "paper": PAPER,
         "base_references": base_references([json.loads(b) for b in bases]),
         "budgets": {m: mode["budget"] for m, _, mode in METHODS if "budget" in mode and m in methods},
@@ -494,27 +498,26 @@ def _seeds(text: str) -> list[int]:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.vla_study", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("run", "worker"):
-        r = sub.add_parser(name, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-        r.add_argument("--base", required=True, help="pi0 base folder (e.g. from `tarc-vla pretrain`) or Hub id")
-        r.add_argument("--steps", type=int, default=10_000, help=f"env steps per run (DSRL: ~{DSRL_STEPS:,}; the committed study: 10,000)")
-        r.add_argument("--eval-every", type=int, default=2_500, help="env steps between evaluated checkpoints")
-        r.add_argument("--eval-episodes", type=int, default=10, help="rollouts per checkpoint (paper: 10)")
-        r.add_argument("--utd", type=int, default=20, help="SAC gradient steps per decision (DSRL: 20)")
-        r.add_argument("--batch-size", type=int, default=256, help="SAC batch (DSRL: 256)")
-        r.add_argument("--warmup", type=int, default=40, help="random decisions before updates (DSRL: 500, sized for the budget)")
-        r.add_argument("--encoder", default="prefix", choices=["prefix", "cnn"],
-                       help="steering observation: pi0's prefix features + MLP (the paper's lightweight MLP) or the 64x64 CNN")
-        r.add_argument("--task", type=int, default=57)
-        r.add_argument("--seeds", type=_seeds, default=[0, 1, 2, 3, 4], help="training seeds (comma list; the paper: 5)")
-        r.add_argument("--only", default=None, help="comma list of run stems, e.g. TARC-c20,DSRL-QF20")
-        r.add_argument("--work", default=DEFAULT_WORK, help="run folders with checkpoints (not committed)")
-        if name == "run":
-            r.add_argument("--workers", type=int, default=2)
+    r = sub.add_parser("run", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    r.add_argument("--base", required=True, help="pi0 base folder (e.g. from `tarc-vla pretrain`) or Hub id")
+    r.add_argument("--steps", type=int, default=10_000, help=f"env steps per run (DSRL: ~{DSRL_STEPS:,}; the committed study: 10,000)")
+    r.add_argument("--eval-every", type=int, default=2_500, help="env steps between evaluated checkpoints")
+    r.add_argument("--eval-episodes", type=int, default=10, help="rollouts per checkpoint (paper: 10)")
+    r.add_argument("--utd", type=int, default=20, help="SAC gradient steps per decision (DSRL: 20)")
+    r.add_argument("--batch-size", type=int, default=256, help="SAC batch (DSRL: 256)")
+    r.add_argument("--warmup", type=int, default=40, help="random decisions before updates (DSRL: 500, sized for the budget)")
+    r.add_argument("--encoder", default="prefix", choices=["prefix", "cnn"],
+                   help="steering observation: pi0's prefix features + MLP (the paper's lightweight MLP) or the 64x64 CNN")
+    r.add_argument("--task", type=int, default=57)
+    r.add_argument("--seeds", type=_seeds, default=[0, 1, 2, 3, 4], help="training seeds (comma list; the paper: 5)")
+    r.add_argument("--only", default=None, help="comma list of run stems, e.g. TARC-c20,DSRL-QF20")
+    r.add_argument("--work", default=DEFAULT_WORK, help="run folders with checkpoints (not committed)")
+    r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
+    r.add_argument("--address", default=None, help="a running Ray cluster (`ray start --head`); default: a local one")
     sub.add_parser("aggregate")
     args = p.parse_args(argv)
-    if args.cmd in ("run", "worker"):
-        for k in ("steps", "eval_every", "eval_episodes", "utd", "batch_size", "warmup"):
+    if args.cmd == "run":
+        for k in ("steps", "eval_every", "eval_episodes", "utd", "batch_size", "warmup", "workers"):
             if getattr(args, k) < 1:
                 p.error(f"--{k.replace('_', '-')} must be >= 1, got {getattr(args, k)}")
         if not args.seeds:
@@ -525,7 +528,7 @@ def main(argv: list[str] | None = None) -> None:
             p.error(f"--only {','.join(bad)} is unknown; allowed: {', '.join(sorted(stems))}")
         if not Path(args.base).expanduser().is_dir() and args.base.startswith((".", "/", "~")):
             p.error(f"--base folder {args.base} does not exist")
-    dispatch(args, run_all, worker, aggregate)
+    dispatch(args, run_all, aggregate)
 
 
 if __name__ == "__main__":

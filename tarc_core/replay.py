@@ -1,10 +1,11 @@
 """Replay buffer of semi-Markov decision transitions for off-policy learners (SAC).
 
 One entry is one *decision* of a time-adaptive policy, not one env step:
-``(obs, action, R, k, terminated, next_obs)`` where ``R`` is the per-decision reward of eq. 3
-(Proposition 1) accumulated over the ``k`` env steps the decision was actually held, and
-``next_obs`` is the observation at the next decision point. The learner discounts the
-bootstrap by ``gamma**k`` (``tarc_core.smdp.td_target``).
+``(obs, action, G, k, terminated, next_obs)`` where ``G = sum_{j<k} gamma^j r_j`` is the
+unpenalised reward of eq. 3 (Proposition 1) accumulated over the ``k`` env steps the decision was
+actually held, and ``next_obs`` is the observation at the next decision point. The learner
+subtracts the query cost at update time (``tarc_core.sac.SAC.update``) and discounts the bootstrap
+by ``gamma**k`` (``tarc_core.smdp.td_target``).
 
 Observations are dicts of tensors (e.g. a uint8 image and a float proprio vector); each key is
 stored in its own preallocated ring array with its own dtype, so 64x64 images stay uint8.
@@ -28,7 +29,7 @@ class Transition:
 
     obs: dict[str, Tensor]
     action: Tensor  # [B, A]
-    reward: Tensor  # [B] float32, R of eq. 3
+    reward: Tensor  # [B] float32, the unpenalised hold return G of eq. 3 (the learner subtracts c)
     steps: Tensor  # [B] int64, k = env steps actually executed
     terminated: Tensor  # [B] bool, True only at a true termination (success), never at a timeout
     next_obs: dict[str, Tensor]
@@ -48,7 +49,7 @@ class ReplayBuffer:
     """Fixed-capacity FIFO ring buffer of decision transitions.
 
     Args:
-        capacity: maximum number of decisions kept (DSRL: 25k query-level transitions).
+        capacity: maximum number of decisions kept (DSRL keeps 25k query-level transitions).
         obs_spec: ``{key: (shape, dtype)}`` of one observation (without batch dim).
         action_dim: size of the flat action vector.
         seed: seed of the sampling generator.

@@ -1,16 +1,20 @@
 """Soft actor-critic on the semi-Markov decision problem (robot-agnostic pieces).
 
 A time-adaptive policy makes one *decision* per query and holds it for ``k`` env steps, so the
-off-policy learner works on decision transitions ``(s, a, R, k, done, s')`` (``tarc_core.replay``)
-with the per-decision reward ``R`` of eq. 3 (Proposition 1) and the semi-Markov TD target
-``y = R + gamma**k (1 - terminated) Q_target(s', a' ~ pi(s'))`` (``tarc_core.smdp.td_target``,
-appendix A's remark). With ``k == 1`` everywhere this is ordinary SAC.
+off-policy learner works on decision transitions ``(s, a, G, k, done, s')`` (``tarc_core.replay``)
+where ``G = sum_{j<k} gamma^j r_j`` is the unpenalised hold return. The learner prices the query
+itself: with the current cost ``c`` (fixed, or the dual variable lambda of eq. 4) the per-decision
+reward is eq. 3's ``R = G - c`` (``tarc_core.smdp.penalize``, one query per decision), and the
+semi-Markov TD target is ``y = R + gamma**k (1 - terminated) Q_target(s', a' ~ pi(s'))``
+(``tarc_core.smdp.td_target``, appendix A's remark). Because the replay keeps ``G``, every stored
+transition is priced at the cost of the update that uses it. With ``k == 1`` and ``c == 0`` this is
+ordinary SAC.
 
 What lives here: the :class:`SAC` learner (critic, actor and temperature updates, Polyak target).
 The networks are in :mod:`tarc_core.networks`; observation encoders and the meaning of the action
 vector belong to the caller (e.g. ``tarc_vla``), which passes an ``actor(obs) -> SquashedNormal``
 and a ``critic(obs, action) -> Q [E, B]`` module.
-The defaults of :class:`SACConfig` are the DSRL settings for pi0 on LIBERO.
+The defaults of :class:`SACConfig` are DSRL's settings for pi0 on LIBERO.
 """
 
 from __future__ import annotations
@@ -18,33 +22,34 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import torch
 from torch import Tensor, nn
 
 from tarc_core.replay import Transition
-from tarc_core.smdp import td_target
+from tarc_core.smdp import penalize, td_target
 
 __all__ = ["SACConfig", "SAC"]
 
 
 @dataclass
 class SACConfig:
-    """SAC hyperparameters; defaults = DSRL's pi0/LIBERO settings (see vla.md)."""
+    """SAC hyperparameters; defaults = DSRL's pi0/LIBERO settings. Fields with a ``help`` are the
+    ones a command line exposes."""
 
     actor_lr: float = 1e-4
     critic_lr: float = 3e-4
     temperature_lr: float = 3e-4
-    batch_size: int = 256
+    batch_size: int = field(default=256, metadata={"help": "decision transitions per gradient step"})
     tau: float = 0.005  # Polyak rate of the target critic
     init_temperature: float = 1.0
     backup_entropy: bool = False  # DSRL: no entropy term in the TD target
     target_entropy: float | None = None  # None -> -action_dim / 2 (DSRL)
     critic_reduction: str = "mean"  # how the ensemble is reduced for targets and the actor: "mean" | "min"
-    utd: int = 20  # gradient steps per stored decision transition
-    warmup: int = 500  # transitions collected with random actions before updates start
-    replay_size: int = 25_000  # decision transitions kept
+    utd: int = field(default=20, metadata={"help": "gradient steps per decision transition"})
+    warmup: int = field(default=500, metadata={"help": "decision transitions with random actions before updates"})
+    replay_size: int = field(default=25_000, metadata={"help": "decision transitions kept"})
     gamma: float = 0.999  # discount per env step; a decision held k steps is discounted gamma**k
 
     def __post_init__(self) -> None:
@@ -52,6 +57,10 @@ class SACConfig:
             raise ValueError(f"critic_reduction must be 'mean' or 'min', got {self.critic_reduction!r}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        for name in ("batch_size", "utd", "warmup", "replay_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v}")
 
 
 class SAC(nn.Module):
@@ -96,31 +105,33 @@ class SAC(nn.Module):
             return dist.rsample(self.generator)
         return dist.rsample()  # an accelerator draws from its own default generator
 
-    def critic_target(self, batch: Transition) -> Tensor:
-        """Semi-Markov TD target ``R + gamma**k (1 - terminated) Q'(s', a')`` with ``a' ~ pi(s')``."""
+    @property
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        """The three Adam optimisers by name (what a checkpoint saves with lerobot's optimiser helpers)."""
+        return {"actor": self.actor_opt, "critic": self.critic_opt, "temperature": self.alpha_opt}
+
+    def critic_target(self, batch: Transition, cost: float | Tensor = 0.0) -> Tensor:
+        """Semi-Markov TD target ``(G - c) + gamma**k (1 - terminated) Q'(s', a')`` with ``a' ~ pi(s')``:
+        ``batch.reward`` is the unpenalised hold return G, ``cost`` the query cost c (eq. 3)."""
         with torch.no_grad():
             next_a, next_logp = self._sample(batch.next_obs)
             next_q = self._reduce(self.target_critic(batch.next_obs, next_a))
             if self.cfg.backup_entropy:
                 next_q = next_q - self.alpha * next_logp
-            return td_target(batch.reward, batch.steps, batch.terminated, next_q, self.cfg.gamma)
+            reward = penalize(batch.reward, 1.0, cost)  # one query per decision
+            return td_target(reward, batch.steps, batch.terminated, next_q, self.cfg.gamma)
 
-    def update(self, batch: Transition, augment: Callable[[dict[str, Tensor]], dict[str, Tensor]] | None = None) -> dict[str, float]:
+    def update(self, batch: Transition, augment: Callable[[dict[str, Tensor]], dict[str, Tensor]] | None = None,
+               cost: float | Tensor = 0.0) -> dict[str, float]:
         """One gradient step of critic, actor and temperature (in that order), then the Polyak update.
 
+        ``cost`` is the current query cost c (fixed, or lambda); the batch is never modified.
         ``augment`` (e.g. random crop + colour jitter) is applied to ``obs`` and ``next_obs`` first;
         actor and critic see the same augmented observation, as in DSRL.
         """
         if augment is not None:
-            batch = Transition(
-                obs=augment(batch.obs),
-                action=batch.action,
-                reward=batch.reward,
-                steps=batch.steps,
-                terminated=batch.terminated,
-                next_obs=augment(batch.next_obs),
-            )
-        target = self.critic_target(batch)
+            batch = replace(batch, obs=augment(batch.obs), next_obs=augment(batch.next_obs))
+        target = self.critic_target(batch, cost)
         qs = self.critic(batch.obs, batch.action)
         critic_loss = (qs - target.unsqueeze(0)).pow(2).mean()
         self.critic_opt.zero_grad(set_to_none=True)
@@ -157,24 +168,19 @@ class SAC(nn.Module):
         }
 
     # ------------------------------------------------------------------ checkpointing
-    def training_state(self) -> dict:
-        """Everything beyond the actor/critic weights that a resume needs (optimisers, target, temperature)."""
-        return {
-            "target_critic": self.target_critic.state_dict(),
-            "log_alpha": self.log_alpha.detach().clone(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "alpha_opt": self.alpha_opt.state_dict(),
-            "generator": self.generator.get_state(),
-            "num_updates": self.num_updates,
-        }
+    def training_state(self) -> dict[str, Tensor]:
+        """What a resume needs beyond the actor/critic weights and :attr:`optimizers`, as a flat tensor
+        dict (safetensors-ready): target critic, temperature, the update generator, the update count."""
+        state = {f"target_critic.{k}": v.detach().cpu() for k, v in self.target_critic.state_dict().items()}
+        state["log_alpha"] = self.log_alpha.detach().cpu().clone()
+        state["generator"] = self.generator.get_state()
+        state["num_updates"] = torch.tensor(self.num_updates, dtype=torch.int64)
+        return state
 
-    def load_training_state(self, state: dict) -> None:
-        self.target_critic.load_state_dict(state["target_critic"])
+    def load_training_state(self, state: dict[str, Tensor]) -> None:
+        prefix = "target_critic."
+        self.target_critic.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        self.alpha_opt.load_state_dict(state["alpha_opt"])
         self.generator.set_state(state["generator"])
         self.num_updates = int(state["num_updates"])

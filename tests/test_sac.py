@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import math
 
 import pytest
@@ -12,7 +11,7 @@ from torch import nn
 from tarc_core.replay import ReplayBuffer, Transition
 from tarc_core.networks import EnsembleQ, SquashedNormal, TanhGaussianHead, mlp
 from tarc_core.sac import SAC, SACConfig
-from tarc_core.smdp import td_target
+from tarc_core.smdp import penalize, td_target
 
 torch.set_num_threads(1)  # tiny nets: threading only adds overhead on the shared CI cores
 
@@ -91,23 +90,40 @@ def test_ensemble_members_are_independent_mlps():
     assert not torch.allclose(out[0], out[1])
 
 
-def test_critic_target_is_semi_markov_td_target():
-    """y = R + gamma^k (1 - terminated) mean_E Q'(s', a' ~ pi(s')), no entropy term (DSRL)."""
+def test_critic_target_is_semi_markov_td_target_with_the_query_cost():
+    """y = (G - c) + gamma^k (1 - terminated) mean_E Q'(s', a' ~ pi(s')), no entropy term (DSRL)."""
     torch.manual_seed(0)
     actor, critic = VecActor(3, 2), VecCritic(3, 2)
     sac = SAC(actor, critic, action_dim=2, cfg=SACConfig(gamma=0.97), seed=5)
-    batch = _batch(16)
-    y = sac.critic_target(batch)
+    batch, c = _batch(16), 2.5
+    stored = batch.reward.clone()
+    y = sac.critic_target(batch, cost=c)
+    assert torch.equal(batch.reward, stored)  # the sampled batch is not modified
     g = torch.Generator().manual_seed(5)
     a_next, _ = actor(batch.next_obs).rsample(g)
     next_q = sac.target_critic(batch.next_obs, a_next).mean(0)
-    expected = batch.reward + 0.97 ** batch.steps.float() * (~batch.terminated).float() * next_q
+    expected = (batch.reward - c) + 0.97 ** batch.steps.float() * (~batch.terminated).float() * next_q
     torch.testing.assert_close(y, expected)
-    torch.testing.assert_close(y, td_target(batch.reward, batch.steps, batch.terminated, next_q, 0.97))
+    torch.testing.assert_close(y, td_target(penalize(batch.reward, 1.0, c), batch.steps, batch.terminated, next_q, 0.97))
     # terminal rows do not bootstrap; a k-step hold is discounted gamma^k, not gamma
     term = batch.terminated
-    torch.testing.assert_close(y[term], batch.reward[term])
-    assert not torch.allclose(y[~term], batch.reward[~term] + 0.97 * next_q[~term])
+    torch.testing.assert_close(y[term], batch.reward[term] - c)
+    assert not torch.allclose(y[~term], batch.reward[~term] - c + 0.97 * next_q[~term])
+
+
+def test_update_with_cost_equals_update_on_a_penalised_batch():
+    """Pricing the query in the learner gives bit-identical updates to subtracting c from the batch."""
+    def make():
+        torch.manual_seed(1)
+        return SAC(VecActor(3, 2), VecCritic(3, 2), action_dim=2, cfg=SACConfig(batch_size=8), seed=3)
+
+    a, b = make(), make()
+    for s in range(3):
+        batch = _batch(8, seed=s)
+        penalised = Transition(obs=batch.obs, action=batch.action, reward=batch.reward - 20.0, steps=batch.steps,
+                               terminated=batch.terminated, next_obs=batch.next_obs)
+        assert a.update(batch, cost=20.0) == b.update(penalised)
+    assert all(torch.equal(p, q) for p, q in zip(a.state_dict().values(), b.state_dict().values()))
 
 
 def test_sac_learns_a_contextual_bandit():
@@ -161,8 +177,11 @@ def test_replay_ring_buffer_and_exact_restore():
     assert torch.equal(buf.last(10).reward, restored.last(10).reward)
 
 
-def test_sac_training_state_resumes_exactly():
-    torch.manual_seed(0)
+def test_sac_training_state_resumes_exactly_from_disk(tmp_path):
+    """Weights, lerobot's optimiser files and the training-state tensors written to disk and read back
+    into a fresh learner: it continues with exactly the updates of the original."""
+    from lerobot.optim import load_optimizer_state, save_optimizer_state
+    from safetensors.torch import load_file, save_file
 
     def make():
         torch.manual_seed(1)
@@ -171,20 +190,35 @@ def test_sac_training_state_resumes_exactly():
     a = make()
     batches = [_batch(8, seed=s) for s in range(6)]
     for b in batches[:3]:
-        a.update(b)
+        a.update(b, cost=1.5)
+    save_file({k: v.contiguous() for k, v in a.actor.state_dict().items()}, str(tmp_path / "actor.safetensors"))
+    save_file({k: v.contiguous() for k, v in a.critic.state_dict().items()}, str(tmp_path / "critic.safetensors"))
+    save_optimizer_state(a.optimizers, tmp_path)
+    save_file(a.training_state(), str(tmp_path / "sac.safetensors"))
     b_sac = make()
-    b_sac.load_state_dict(a.state_dict())
-    b_sac.load_training_state(copy.deepcopy(a.training_state()))  # as if read back from disk
+    b_sac.actor.load_state_dict(load_file(str(tmp_path / "actor.safetensors")))
+    b_sac.critic.load_state_dict(load_file(str(tmp_path / "critic.safetensors")))
+    load_optimizer_state(b_sac.optimizers, tmp_path)
+    b_sac.load_training_state(load_file(str(tmp_path / "sac.safetensors")))
+    assert b_sac.num_updates == 3
     for bt in batches[3:]:
-        ma, mb = a.update(bt), b_sac.update(bt)
+        ma, mb = a.update(bt, cost=1.5), b_sac.update(bt, cost=1.5)
         assert ma == mb
     for p, q in zip(a.state_dict().values(), b_sac.state_dict().values()):
         assert torch.equal(p, q)
 
 
-def test_target_entropy_default_is_minus_half_action_dim():
-    sac = SAC(VecActor(3, 33), VecCritic(3, 33), action_dim=33)
-    assert sac.target_entropy == -16.5
+def test_temperature_follows_the_default_target_entropy():
+    """With the default target entropy -dim/2 the temperature falls while the policy's entropy is above it."""
+    torch.manual_seed(0)
+    sac = SAC(VecActor(3, 8), VecCritic(3, 8), action_dim=8, seed=0)
     assert math.isclose(float(sac.alpha.detach()), 1.0)
-    with pytest.raises(ValueError, match="critic_reduction"):
-        SACConfig(critic_reduction="max")
+    out = sac.update(_batch(32, act_dim=8))
+    assert out["entropy"] > -4.0 and out["alpha"] < 1.0  # entropy above -8/2: alpha steps down
+
+
+@pytest.mark.parametrize("kw, message", [(dict(critic_reduction="max"), "critic_reduction"),
+                                         (dict(gamma=1.5), "gamma"), (dict(utd=0), "utd must be a positive integer")])
+def test_bad_settings_are_one_line_errors(kw, message):
+    with pytest.raises(ValueError, match=message):
+        SACConfig(**kw)

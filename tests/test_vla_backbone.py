@@ -1,4 +1,4 @@
-"""The frozen pi0 backbone (tarc_vla.backbone) on the tiny lerobot pi0 (tarc_vla.tiny), offline.
+"""The frozen pi0 backbone (tarc_vla.backbone.pi0) on the tiny lerobot pi0 (tarc_vla.backbone.tiny), offline.
 
 Observations are synthetic batches in the format LiberoVecEnv returns (the env itself is tested in
 test_vla_env.py); the model, processors, tokenizer and sampler are lerobot's real ones.
@@ -7,8 +7,8 @@ test_vla_env.py); the model, processors, tokenizer and sampler are lerobot's rea
 import pytest
 import torch
 
-from tarc_vla.backbone import DEFAULT_BASE, BackboneLoadError, Pi0Backbone
-from tarc_vla.tiny import LIBERO_IMAGE_KEYS, save_tiny_pi0
+from tarc_vla.backbone.pi0 import DEFAULT_BASE, BackboneLoadError, Pi0Backbone
+from tarc_vla.backbone.tiny import LIBERO_IMAGE_KEYS, save_tiny_pi0
 
 TASK = "pick up the cream cheese and put it in the tray"
 

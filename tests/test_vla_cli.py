@@ -25,6 +25,7 @@ def _run(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
         (["train", "--task", "90"], "task id 90 is not in libero_90 (allowed: 0..89)"),
         (["train", "--suite", "libero_100"], "unknown LIBERO suite 'libero_100'"),
         (["train", "--suite", "libero_10", "--task", "10"], "task id 10 is not in libero_10 (allowed: 0..9)"),
+        (["train", "--task", "999"], "task id 999 is not in libero_90 (allowed: 0..89)"),
         (["train", "--c", "-1"], "query cost c must be a finite number >= 0, got -1.0"),
         (["train", "--budget", "0"], "budget K must be in (0, 1]"),
         (["train", "--budget", "1.5"], "got 1.5"),
@@ -35,6 +36,8 @@ def _run(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
         (["train", "--qf", "20", "--budget", "0.5"], "cannot be combined with --qf"),
         (["train", "--envs", "0"], "--envs must be a positive integer, got 0"),
         (["train", "--base", "./no/such/pi0"], "--base folder ./no/such/pi0 does not exist"),
+        (["train", "--utd", "0"], "utd must be a positive integer, got 0"),
+        (["train", "--resume", "--out", "/no/such/run"], "--resume: no checkpoint in /no/such/run/checkpoints"),
         (["eval", "--checkpoint", "/no/such/checkpoint"], "checkpoint folder /no/such/checkpoint does not exist"),
     ],
 )
@@ -62,11 +65,24 @@ def test_default_base_offline_fails_with_one_clear_line(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
-def test_help_lists_the_modes():
-    proc = _run(["train", "--help"])
-    assert proc.returncode == 0
-    for flag in ("--c", "--budget", "--qf", "--dsrl", "--base", "--resume", "--l-min", "--l-max", "--eval-episodes", "--envs"):
-        assert flag in proc.stdout
+def test_flags_fill_the_nested_config():
+    """Each train flag sets its field of the nested TrainConfig (policy, SAC, budget); the rest keep their defaults."""
+    from tarc_vla.cli import _parser
+    from tarc_vla.settings import from_dict, values_of
+    from tarc_vla.training.config import TrainConfig
+
+    args = _parser().parse_args(["train", "--task", "12", "--c", "5", "--budget", "0.1", "--dual-lr", "2",
+                                 "--l-min", "3", "--noise", "full", "--dtype", "bfloat16", "--device", "cpu",
+                                 "--utd", "2", "--batch-size", "32", "--eval-envs", "3", "--base", "tiny"])
+    cfg = from_dict(TrainConfig, values_of(args, "train."))
+    assert (cfg.task, cfg.eval_envs, cfg.mode) == (12, 3, "budget")
+    assert (cfg.budget.cost, cfg.budget.k, cfg.budget.dual_lr) == (5.0, 0.1, 2.0)
+    p = cfg.policy
+    assert (p.l_min, p.l_max, p.noise_shape, p.base_dtype, p.device, p.base) == (3, 50, "full", "bfloat16", "cpu", "tiny")
+    assert (cfg.sac.utd, cfg.sac.batch_size, cfg.sac.warmup) == (2, 32, 500)
+    assert from_dict(TrainConfig, values_of(_parser().parse_args(["train"]), "train.")) == TrainConfig()
+    dsrl = from_dict(TrainConfig, values_of(_parser().parse_args(["train", "--dsrl", "--qf", "32"]), "train."))
+    assert (dsrl.mode, dsrl.policy.fixed_length, dsrl.budget.cost) == ("dsrl", 32, 0.0)
 
 
 @pytest.mark.slow
@@ -82,7 +98,7 @@ def test_train_then_eval_end_to_end_with_tiny_pi0(tmp_path, capsys):
     assert (ck / "pretrained_model" / "model.safetensors").is_file() and (ck / "eval_info.json").is_file()
     assert summary["pi0_calls_per_episode"] >= 400 / 50  # a 400-step episode at L <= 50
     assert 40 <= summary["chunk_length"]["min"] <= summary["chunk_length"]["max"] <= 50
-    assert (out / "tensorboard").is_dir() and (out / "checkpoints" / "last").is_file()
+    assert (out / "tensorboard").is_dir() and (out / "checkpoints" / "last").is_dir()  # lerobot's link
 
     rc = main(["eval", "--checkpoint", str(out), "--episodes", "1", "--out", str(tmp_path / "ev")])
     assert rc == 0

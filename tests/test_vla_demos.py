@@ -1,4 +1,4 @@
-"""`tarc-vla demos` (tarc_vla.demos): input errors, randomised starts, and the recorded LeRobotDataset."""
+"""`tarc-vla demos` (tarc_vla.base.demos): input errors, randomised starts, and the recorded LeRobotDataset."""
 
 import argparse
 import json
@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from tarc_vla.demos import add_demos_parser, run_demos
+from tarc_vla.base.demos import add_demos_parser, run_demos
 
 
 def _parse(argv):
@@ -49,7 +49,7 @@ def test_existing_out_folder_is_refused(tmp_path):
 # ---------------------------------------------------------------- real LIBERO
 @pytest.mark.slow
 def test_random_starts_are_seeded_valid_and_solved(task57_privileged):
-    from tarc_vla.demos import _free_joint_qpos, random_start, rollout_expert
+    from tarc_vla.base.demos import _free_joint_qpos, random_start, rollout_expert
 
     a = random_start(task57_privileged, np.random.default_rng(3))
     b = random_start(task57_privileged, np.random.default_rng(3))
@@ -70,7 +70,7 @@ def test_random_starts_are_seeded_valid_and_solved(task57_privileged):
 def test_demos_write_a_dataset_lerobot_reads_back_state_identical(tmp_path, task57_privileged):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from tarc_vla.demos import IMAGE_KEYS, rollout_expert
+    from tarc_vla.base.demos import IMAGE_KEYS, rollout_expert
 
     out = tmp_path / "demos57"
     assert run_demos(_parse(["--task", "57", "--episodes", "2", "--out", str(out), "--no-progress"])) == 0

@@ -34,7 +34,7 @@ def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
     work = tmp_path / "work"
     rec = {"name": "TARC-c20_s0", "method": "TARC c=20", "seed": 0,
-           "config": {"dsrl": False, "qf": None, "sac": {"gamma": 0.999}}, "train": {"final_cost": 20.0}}
+           "config": {"dsrl": False, "policy": {"fixed_length": None}, "sac": {"gamma": 0.999}}, "train": {"final_cost": 20.0}}
     vla_study.write_json(tmp_path / "runs" / "TARC-c20_s0.json", rec)
     vla_study.write_json(tmp_path / "runs" / "DSRL-QF20_s0.json", {**rec, "name": "DSRL-QF20_s0"})  # no log: skipped
     w = SummaryWriter(str(work / "TARC-c20_s0" / "tensorboard"))

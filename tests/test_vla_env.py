@@ -1,13 +1,13 @@
 """LiberoVecEnv on the real LIBERO libero_90 task 57 (lerobot's env, MuJoCo, offline assets).
 
-One gated env pair and one recording env are built per module (the first reset costs ~20 s).
+One gated env pair and one recording env are built per module.
 """
 
 import numpy as np
 import pytest
 import torch
 
-from tarc_vla.libero_env import SUITES, LiberoVecEnv, agentview_uint8, proprio_8d, validate_task
+from tarc_vla.env.libero_env import SUITES, LiberoVecEnv, agentview_uint8, proprio_8d, validate_task
 
 pytestmark = pytest.mark.slow
 
@@ -126,7 +126,7 @@ def test_env_rejects_bad_task_before_building():
 
 def test_success_ends_hold_early_with_zero_reward(gated):
     """A scripted expert's actions (computed without rendering) solve task 57 inside a hold."""
-    from tarc_vla.demos import PrivilegedEnv, rollout_expert, task_info
+    from tarc_vla.base.demos import PrivilegedEnv, rollout_expert, task_info
 
     info = task_info("libero_90", 57)
     penv = PrivilegedEnv(info)

@@ -1,9 +1,9 @@
-"""The scripted privileged-state expert (tarc_vla.expert): geometry, phase logic, and real LIBERO."""
+"""The scripted privileged-state expert (tarc_vla.base.expert): geometry, phase logic, and real LIBERO."""
 
 import numpy as np
 import pytest
 
-from tarc_vla.expert import (
+from tarc_vla.base.expert import (
     TOP_DOWN,
     ExpertConfig,
     Phase,
@@ -100,7 +100,7 @@ def test_phase_timeout_restarts_the_sequence():
 # ---------------------------------------------------------------- real LIBERO, no rendering
 @pytest.mark.slow
 def test_expert_solves_task57_from_official_init_states(task57_privileged):
-    from tarc_vla.demos import rollout_expert
+    from tarc_vla.base.demos import rollout_expert
 
     for i in (0, 1, 2):
         r = rollout_expert(task57_privileged, task57_privileged.task.init_states[i], max_steps=400)

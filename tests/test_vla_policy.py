@@ -1,7 +1,7 @@
 """The lerobot policy "tarc": adaptive select_action, lerobot's checkpoint layout and factory, lerobot-eval.
 
 Uses the tiny pi0 (random weights) and the real LIBERO libero_90 task-57 env (one 2-env
-LiberoVecEnv per module; the first reset costs ~20 s).
+LiberoVecEnv per module).
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from tarc_vla.configuration_tarc import TarcConfig
-from tarc_vla.modeling_tarc import TarcPolicy, steering_observation
-from tarc_vla.processor_tarc import make_tarc_pre_post_processors
+from tarc_vla.policy.configuration_tarc import TarcConfig
+from tarc_vla.policy.modeling_tarc import TarcPolicy, steering_observation
+from tarc_vla.policy.processor_tarc import make_tarc_pre_post_processors
 
 torch.set_num_threads(1)
 pytestmark = pytest.mark.slow
@@ -26,14 +26,14 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def backbone():
-    from tarc_vla.backbone import Pi0Backbone
+    from tarc_vla.backbone.pi0 import Pi0Backbone
 
     return Pi0Backbone.load("tiny", seed=0)
 
 
 @pytest.fixture(scope="module")
 def env():
-    from tarc_vla.libero_env import LiberoVecEnv
+    from tarc_vla.env.libero_env import LiberoVecEnv
 
     e = LiberoVecEnv("libero_90", 57, num_envs=2, seed=0)
     yield e
@@ -157,9 +157,9 @@ def test_lerobot_eval_runs_a_tarc_checkpoint(backbone, tmp_path):
         pytest.fail("the lerobot plugin is not installed: pip install --no-deps -e plugins/lerobot_policy_tarc")
     exe = shutil.which("lerobot-eval", path=str(Path(sys.executable).parent))
     assert exe, "lerobot-eval not found next to the interpreter"
-    from tarc_vla.assets import ensure_assets
+    from tarc_vla.env.assets import require_assets
 
-    ensure_assets(verbose=False)
+    require_assets()
     policy = _policy(backbone)
     pm = tmp_path / "ckpt" / "pretrained_model"
     policy.save_pretrained(pm)

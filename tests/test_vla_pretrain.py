@@ -1,4 +1,4 @@
-"""``tarc-vla pretrain`` (tarc_vla.pretrain): behaviour cloning of lerobot's PI0Policy, offline on a CPU.
+"""``tarc-vla pretrain`` (tarc_vla.base.pretrain): behaviour cloning of lerobot's PI0Policy, offline on a CPU.
 
 The dataset is a real LeRobotDataset written by lerobot's writer in the layout ``tarc-vla demos``
 produces (two cameras, 8-D state, 7-D actions, task string; 64x64 PNG frames and 2 short episodes
@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from tarc_vla.cli import main
-from tarc_vla.tiny import LIBERO_IMAGE_KEYS
+from tarc_vla.backbone.tiny import LIBERO_IMAGE_KEYS
 
 TASK = "pick up the cream cheese and put it in the tray"
 
@@ -22,7 +22,7 @@ def write_dataset(root, lengths=(40, 30), seed=0):
     """Two episodes: images whose colour tracks the state, actions a smooth function of time."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from tarc_vla.demos import dataset_features
+    from tarc_vla.base.demos import dataset_features
 
     rng = np.random.default_rng(seed)
     ds = LeRobotDataset.create("local/pretrain_test", fps=20, features=dataset_features(64, use_videos=False),
@@ -55,7 +55,7 @@ def dataset(tmp_path_factory):
 @pytest.fixture(scope="module")
 def trained(dataset, tmp_path_factory):
     """A few optimiser steps at the CPU default size ("small"), with the loss before and after."""
-    from tarc_vla.pretrain import PretrainConfig, Pretrainer
+    from tarc_vla.base.pretrain import PretrainConfig, Pretrainer
 
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("base") / "pi0"
@@ -68,12 +68,12 @@ def trained(dataset, tmp_path_factory):
 
 
 def test_action_chunks_follow_lerobot_delta_loader(dataset):
-    from tarc_vla.pretrain import action_chunks, open_dataset, pi0_delta_timestamps
+    from tarc_vla.base.pretrain import action_chunks, open_dataset, pi0_delta_timestamps
 
     ds = open_dataset(dataset)
-    actions, pad = action_chunks(ds)
+    actions, pad = action_chunks(ds, 50)
     assert actions.shape == (70, 50, 7) and pad.shape == (70, 50)
-    ref = open_dataset(dataset, delta_timestamps=pi0_delta_timestamps(ds.meta.fps))
+    ref = open_dataset(dataset, delta_timestamps=pi0_delta_timestamps(ds.meta.fps, 50))
     for i in (0, 5, 39, 40, 69):  # first/last frames of both episodes
         item = ref[i]
         assert torch.equal(item["action"], actions[i])
@@ -90,7 +90,7 @@ def test_optimiser_steps_reduce_the_flow_matching_loss(trained):
 
 
 def test_saved_base_loads_like_pi0_and_is_deterministic(trained):
-    from tarc_vla.backbone import Pi0Backbone
+    from tarc_vla.backbone.pi0 import Pi0Backbone
 
     tr, out, *_ = trained
     assert {"config.json", "model.safetensors"} <= {p.name for p in (out / "pretrained_model").iterdir()}
@@ -114,8 +114,8 @@ def test_saved_base_loads_like_pi0_and_is_deterministic(trained):
 def test_normalisation_stats_are_the_datasets(trained, dataset):
     from lerobot.processor import NormalizerProcessorStep, UnnormalizerProcessorStep
 
-    from tarc_vla.backbone import Pi0Backbone
-    from tarc_vla.pretrain import open_dataset
+    from tarc_vla.backbone.pi0 import Pi0Backbone
+    from tarc_vla.base.pretrain import open_dataset
 
     _, out, *_ = trained
     stats = open_dataset(dataset).meta.stats
@@ -135,7 +135,7 @@ def test_normalisation_stats_are_the_datasets(trained, dataset):
 
 
 def test_resume_continues_bit_identically(dataset, tmp_path):
-    from tarc_vla.pretrain import PretrainConfig, Pretrainer
+    from tarc_vla.base.pretrain import PretrainConfig, Pretrainer
 
     torch.set_num_threads(1)
     kw = dict(dataset=str(dataset), size="tiny", batch_size=4, lr=1e-3, warmup_steps=1, save_every=2, log_every=1)
@@ -157,7 +157,8 @@ def test_resume_continues_bit_identically(dataset, tmp_path):
     (["--steps", "0"], "--steps must be a positive integer, got 0"),
     (["--steps", "-5"], "--steps must be a positive integer, got -5"),
     (["--size", "huge"], "--size 'huge' is not one of small, tiny"),
-    (["--eval-episodes", "2", "--eval-length", "60"], "--eval-length 60 is outside [1, 50]"),
+    (["--eval-episodes", "2", "--eval-length", "60"], "60 is outside [1, 50]"),
+    (["--eval-episodes", "-1"], "--eval-episodes must be >= 0, got -1"),
 ])
 def test_bad_input_ends_with_one_line(argv, message, dataset, tmp_path, capsys):
     args = ["pretrain", "--dataset", str(dataset), "--out", str(tmp_path / "o"), *argv]
@@ -193,7 +194,7 @@ def test_cli_trains_saves_and_resumes_with_the_runs_settings(dataset, tmp_path, 
     assert "already holds a pretrained_model" in capsys.readouterr().err
     assert main([*common, "--steps", "3", "--lr", "5e-2", "--resume"]) == 0
     assert _summary(capsys)["steps"] == 3
-    saved = json.loads((out / "training_state" / "pretrain_config.json").read_text())
+    saved = json.loads((out / "pretrained_model" / "train_config.json").read_text())
     assert saved["lr"] == 1e-3 and saved["steps"] == 3  # the run's own lr; --steps extended it
     assert json.loads((out / "pretrained_model" / "tarc_tiny.json").read_text())["pretrained"]["step"] == 3
 
@@ -234,7 +235,7 @@ def test_snapshots_load_as_bases_and_base_eval_measures_each_seed(dataset, tmp_p
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--seeds", "a,b"], "'a,b' is not a comma list of integer seeds"),
+    (["--seeds", "a,b"], "'a,b' is not a comma list of integers"),
     (["--length", "0"], "--length 0 is outside [1, 50]"),
     (["--episodes", "0"], "--episodes must be a positive integer, got 0"),
     (["--task", "999"], "999"),

@@ -1,16 +1,17 @@
 """``benchmarks.vla_study``: the plan, the per-run records and the aggregation into figure 5 and tests.
 
 The aggregation is checked on run records generated here with known numbers (so every statistic has
-an expected value); one real run (tiny pi0, a few env steps) goes through the worker end to end.
+an expected value); one real run (tiny pi0, a few env steps) goes through ``run`` (on Ray) end to end.
 """
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from benchmarks import vla_study
-from tarc_vla.evaluation import summary_stats
+from tarc_vla.training.evaluation import summary_stats
 
 
 def _episode(success: bool, lengths: list[int]) -> dict:
@@ -122,23 +123,32 @@ def test_bad_input_ends_with_one_line(argv, message, capsys):
 
 
 @pytest.mark.slow
-def test_worker_trains_one_run_records_it_and_skips_it_next_time(results, tmp_path, monkeypatch):
+def test_run_trains_one_run_on_ray_records_it_and_skips_it_next_time(results, tmp_path, tmp_path_factory, monkeypatch):
+    from ray import cloudpickle
+
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path_factory.mktemp("ray")))  # short: Ray's socket paths are limited
+    cloudpickle.register_pickle_by_value(vla_study)  # the Ray worker writes into this test's RUNS, not the committed one
+    committed = {p: p.read_bytes() for p in (Path(vla_study.__file__).parent / "results" / "vla_runs").glob("*.json")}
     work = tmp_path / "work"
-    argv = ["worker", "--base", "tiny", "--steps", "30", "--eval-every", "30", "--eval-episodes", "1", "--utd", "1",
-            "--batch-size", "4", "--warmup", "1", "--only", "TARC-c20", "--seeds", "0", "--work", str(work)]
-    vla_study.main(argv)
+    argv = ["run", "--workers", "1", "--base", "tiny", "--steps", "30", "--eval-every", "30", "--eval-episodes", "1",
+            "--utd", "1", "--batch-size", "4", "--warmup", "1", "--only", "TARC-c20", "--seeds", "0", "--work", str(work)]
+    try:
+        vla_study.main(argv)
+    finally:
+        cloudpickle.unregister_pickle_by_value(vla_study)
+    assert {p: p.read_bytes() for p in committed} == committed
     path = vla_study.RUNS / "TARC-c20_s0.json"
     text = path.read_text()
     rec = json.loads(text)
-    assert rec["method"] == "TARC c=20" and rec["config"]["cost"] == 20.0 and rec["config"]["encoder"] == "prefix"
+    assert rec["method"] == "TARC c=20" and rec["config"]["budget"]["cost"] == 20.0
+    assert rec["config"]["policy"]["encoder"] == "prefix" and rec["config"]["policy"]["base"] == "tiny"
     assert rec["train"]["env_steps"] >= 30 and len(rec["checkpoints"]) == 1
     ev = rec["checkpoints"][0]
     assert ev["episodes"] == 1 and 5 <= ev["chunk_length"]["min"] <= ev["chunk_length"]["max"] <= 50
     assert str(tmp_path) not in text  # no path of this machine in a committed record
     mtime = path.stat().st_mtime_ns
-    vla_study.main(argv)  # done: skipped
+    vla_study.main(argv)  # done: skipped (Ray is not even started)
     assert path.stat().st_mtime_ns == mtime
-    assert not list((work / "locks").iterdir())
     # the diagnostics read this run's log and probe its final critic over L
     from benchmarks import vla_diagnostics
 

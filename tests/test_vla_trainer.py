@@ -1,7 +1,7 @@
 """TARC trainer: semi-Markov transitions vs tarc_core, and train -> checkpoint -> eval -> resume
 end to end with the tiny pi0 on the real LIBERO libero_90 task-57 env.
 
-The env tests build one 2-env LiberoVecEnv for the module (the first reset costs ~20 s) and cap its
+The env tests build one 2-env LiberoVecEnv for the module and cap its
 episodes at 30 steps (``env.max_episode_steps``) so that evaluation episodes stay short: the tiny
 pi0 has random weights and never succeeds, so every episode runs to the cap.
 """
@@ -9,14 +9,16 @@ pi0 has random weights and never succeeds, so every episode runs to the cap.
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
 import torch
 
-from tarc_core.sac import SACConfig
-from tarc_core.smdp import decision_rewards
-from tarc_vla.trainer import TrainConfig, Trainer, semi_markov_transition
+from tarc_core.smdp import decision_rewards, penalize
+from tarc_vla.settings import from_dict, to_dict
+from tarc_vla.training.config import TrainConfig
+from tarc_vla.training.trainer import Trainer, semi_markov_transition
 
 torch.set_num_threads(1)
 GAMMA = 0.999
@@ -27,7 +29,8 @@ def _brute_force_R(r: np.ndarray, k: int, c: float, gamma: float = GAMMA) -> flo
 
 
 def test_semi_markov_transition_matches_tarc_core_on_a_scripted_episode():
-    """An episode cut into holds (one round each) gives the same R, k as tarc_core on the whole stream."""
+    """An episode cut into holds (one round each) gives the same G, k as tarc_core on the whole stream,
+    and eq. 3's R = G - c once the learner prices the query."""
     stream = -np.ones(63, dtype=np.float32)
     stream[-1] = 0.0  # success at the last step (terminal): 0 reward there
     holds = [5, 17, 50]  # requested L; the success ends the episode inside the third hold
@@ -38,14 +41,14 @@ def test_semi_markov_transition_matches_tarc_core_on_a_scripted_episode():
         rewards = np.zeros((1, 50), dtype=np.float32)  # the env pads after k with zeros
         rewards[0, :k] = stream[t : t + k]
         last = t + k == len(stream)
-        R, kk = semi_markov_transition(rewards, [L], [k], np.array([last]), np.array([False]), np.array([last]), GAMMA, c)
-        Rs.append(float(R[0]))
+        G, kk = semi_markov_transition(rewards, [L], [k], np.array([last]), np.array([False]), np.array([last]), GAMMA)
+        Rs.append(float(penalize(G, 1.0, c)[0]))
         ks.append(int(kk[0]))
         assert Rs[-1] == pytest.approx(_brute_force_R(rewards[0], k, c), abs=1e-4)
         t += k
     assert ks == [5, 17, 41] and t == len(stream)  # the third hold is cut by the success
-    R_core, k_core = decision_rewards(torch.from_numpy(stream)[:, None], torch.tensor(holds)[:, None], GAMMA, c)
-    torch.testing.assert_close(torch.tensor(Rs), R_core[:, 0])
+    G_core, k_core = decision_rewards(torch.from_numpy(stream)[:, None], torch.tensor(holds)[:, None], GAMMA)
+    torch.testing.assert_close(torch.tensor(Rs), penalize(G_core[:, 0], 1.0, c))
     assert k_core[:, 0].tolist() == ks
 
 
@@ -57,20 +60,20 @@ def test_semi_markov_transition_batch_timeout_and_dsrl_reward():
     rewards[2, :6] = -1  # step cap after 6 of 10 (timeout, not terminal)
     args = ([4, 8, 10], [4, 3, 6], np.array([False, True, False]), np.array([False, False, True]),
             np.array([False, True, False]))
-    R, k = semi_markov_transition(rewards, *args, gamma=g, cost=c)
+    G, k = semi_markov_transition(rewards, *args, gamma=g)
     assert k.tolist() == [4, 3, 6]
     expected = [-(1 + g + g**2 + g**3) - c, -(1 + g) - c, -sum(g**j for j in range(6)) - c]
-    torch.testing.assert_close(R, torch.tensor(expected, dtype=torch.float32))
-    R_q, _ = semi_markov_transition(rewards, *args, gamma=g, cost=0.0, reward_mode="query")
-    assert R_q.tolist() == [-1.0, 0.0, -1.0]  # DSRL: -1 per query, 0 at the success query
+    torch.testing.assert_close(penalize(G, 1.0, c), torch.tensor(expected, dtype=torch.float32))
+    G_q, _ = semi_markov_transition(rewards, *args, gamma=g, reward_mode="query")
+    assert G_q.tolist() == [-1.0, 0.0, -1.0]  # DSRL: -1 per query, 0 at the success query
     with pytest.raises(RuntimeError, match="env executed"):  # an env/reward mismatch is caught
-        semi_markov_transition(rewards, [4, 8, 10], [5, 3, 6], *args[2:], gamma=g, cost=c)
+        semi_markov_transition(rewards, [4, 8, 10], [5, 3, 6], *args[2:], gamma=g)
 
 
 # ----------------------------------------------------------------------------------- real env
 @pytest.fixture(scope="module")
 def env():
-    from tarc_vla.libero_env import LiberoVecEnv
+    from tarc_vla.env.libero_env import LiberoVecEnv
 
     e = LiberoVecEnv("libero_90", 57, num_envs=2, seed=0)
     e.max_episode_steps = 30  # short episodes for the tests (the suite's cap is 400)
@@ -80,25 +83,42 @@ def env():
 
 @pytest.fixture(scope="module")
 def backbone():
-    from tarc_vla.backbone import Pi0Backbone
+    from tarc_vla.backbone.pi0 import Pi0Backbone
 
     return Pi0Backbone.load("tiny", seed=0)
 
 
-def _cfg(out, **kw) -> TrainConfig:
-    base = dict(base="tiny", steps=20, eval_every=20, eval_episodes=2, envs=2, seed=0, out=str(out),
-                l_min=5, l_max=15, sac=SACConfig(utd=1, batch_size=8, warmup=4, replay_size=64))
-    base.update(kw)
-    return TrainConfig(**base)
+def _cfg(out, policy=None, sac=None, budget=None, **kw) -> TrainConfig:
+    """A short run: the nested settings are merged over these defaults and built like the CLI builds them."""
+    data = {"steps": 20, "eval_every": 20, "eval_episodes": 2, "envs": 2, "seed": 0, "out": str(out), **kw}
+    data["policy"] = {"base": "tiny", "device": "cpu", "l_min": 5, "l_max": 15, **(policy or {})}
+    data["sac"] = {"utd": 1, "batch_size": 8, "warmup": 4, "replay_size": 64, **(sac or {})}
+    data["budget"] = budget or {}
+    return from_dict(TrainConfig, data)
+
+
+def test_config_round_trips_and_validates_in_one_place(tmp_path):
+    """The nested config survives its JSON form; each nested config rejects its own bad values."""
+    cfg = _cfg(tmp_path, dsrl=True)
+    assert cfg.policy.fixed_length == 20 and cfg.budget.cost == 0.0 and cfg.reward_mode == "query"  # DSRL's mode
+    again = from_dict(TrainConfig, json.loads(json.dumps(to_dict(cfg))))
+    assert again == cfg and to_dict(again) == to_dict(cfg)
+    assert _cfg(tmp_path).budget.cost == 20.0 and _cfg(tmp_path).mode == "soft"  # the paper's c
+    for bad, message in ((dict(policy={"l_min": 16}), "--l-min 16 is larger than --l-max 15"),
+                         (dict(budget={"k": 0.0}), "budget K must be in (0, 1]"),
+                         (dict(sac={"utd": 0}), "utd must be a positive integer"),
+                         (dict(policy={"fixed_length": 10}, budget={"k": 0.1}), "cannot be combined with --qf"),
+                         (dict(task=90), "task id 90 is not in libero_90")):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            _cfg(tmp_path, **bad)
 
 
 @pytest.mark.slow
 def test_stored_transitions_match_tarc_core_on_a_scripted_sequence(env, backbone, tmp_path, monkeypatch):
-    """Scripted L per round; the replay's (R, k, terminated, next_obs) equal eq. 3 on the env's own rewards,
-    and the batches SAC learns from carry the query cost c = 20."""
+    """Scripted L per round; the replay's (G, k, terminated, next_obs) equal eq. 3 without the cost on the
+    env's own rewards, and SAC receives the stored batches unmodified together with c = 20."""
     env.resets[:] = 0
-    tr = Trainer(_cfg(tmp_path, sac=SACConfig(utd=1, batch_size=8, warmup=10_000, replay_size=64)),
-                 env=env, backbone=backbone)
+    tr = Trainer(_cfg(tmp_path, sac={"warmup": 10_000}), env=env, backbone=backbone)
     script = iter([[12, 5], [12, 15], [12, 9]])  # env 0 hits the 30-step cap inside its third hold
     real_random = tr.policy.random_decision
 
@@ -112,19 +132,19 @@ def test_stored_transitions_match_tarc_core_on_a_scripted_sequence(env, backbone
     holds = []
     real_run = env.run_chunks
     monkeypatch.setattr(env, "run_chunks", lambda *a: holds.append(real_run(*a)) or holds[-1])
-    from torch.utils.tensorboard import SummaryWriter
+    from tarc_core.logger import TrainLogger
 
     obs = env.reset()
     ep = tr._fresh_episodes(2)
-    with SummaryWriter(str(tmp_path / "tb")) as w:
+    with TrainLogger(tmp_path / "tb", total=100, progress=False) as log:
         for _ in range(3):
-            obs, _ = tr._round(obs, ep, w)
+            obs, _ = tr._round(obs, ep, log)
     stored = tr.replay.last(6)
     assert stored.steps.tolist() == [12, 5, 12, 15, 6, 9]  # env 0: 12 + 12 + 6 = the 30-step cap
     for n, hold in enumerate(holds):
         for i in range(2):
             row = 2 * n + i
-            # the replay stores eq. 3 without -c (subtracted per sampled batch at the current c)
+            # the replay stores eq. 3 without -c (the learner subtracts the current c)
             assert stored.reward[row].item() == pytest.approx(_brute_force_R(hold.rewards[i], int(hold.steps[i]), 0.0), abs=1e-4)
             assert bool(stored.terminated[row]) == bool(hold.terminated[i])
     assert bool(holds[2].truncated[0]) and not bool(stored.terminated[4])  # timeout: stored, not terminal
@@ -134,19 +154,28 @@ def test_stored_transitions_match_tarc_core_on_a_scripted_sequence(env, backbone
         assert torch.equal(stored.next_obs["state"][i], stored.obs["state"][2 + i])
     assert tr.backbone.calls >= 3 and tr.env_steps == int(stored.steps.sum())
     seen = []
-    monkeypatch.setattr(tr.sac, "update", lambda batch, augment=None: seen.append(batch) or {})
+    monkeypatch.setattr(tr.sac, "update", lambda batch, augment=None, cost=0.0: seen.append((batch, cost)) or {})
     tr.cfg.sac.warmup = 0  # now the next round updates: utd (1) x 2 envs batches
-    with SummaryWriter(str(tmp_path / "tb2")) as w:
-        tr._round(obs, ep, w)
-    assert len(seen) == 2
+    with TrainLogger(tmp_path / "tb2", total=100, progress=False) as log:
+        tr._round(obs, ep, log)
+    assert len(seen) == 2 and all(cost == 20.0 for _, cost in seen)
     stored_all = tr.replay.last(len(tr.replay)).reward
-    for r in seen[0].reward:  # every sampled reward is a stored one minus c
-        assert torch.isclose(stored_all, r + 20.0, atol=1e-5).any()
+    for r in seen[0][0].reward:  # every sampled reward is a stored one, unpenalised
+        assert (stored_all == r).any()
+
+
+def _scalars(logdir) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar of a TensorBoard log as TensorBoard shows it (a resume's purge applied)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(logdir), size_guidance={"scalars": 0})
+    ea.Reload()
+    return {tag: [(e.step, e.value) for e in ea.Scalars(tag)] for tag in ea.Tags()["scalars"]}
 
 
 @pytest.mark.slow
 def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
-    from tarc_vla.checkpoint import flatten_state, latest_checkpoint
+    from tarc_vla.training.checkpoint import latest_checkpoint
 
     # run A: 20 env steps (rounds of 2 envs x L in [5, 15] overshoot to 31), one evaluated checkpoint
     env.resets[:] = 0
@@ -161,8 +190,13 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     for f in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json", "train_config.json"):
         assert (pm / f).is_file(), f
     assert json.loads((pm / "config.json").read_text())["type"] == "tarc"
-    for f in ("sac.safetensors", "sac.json", "replay.safetensors", "generators.safetensors", "trainer_state.json"):
+    for f in ("training_step.json", "rng_state.safetensors", "actor/optimizer_state.safetensors",
+              "critic/optimizer_state.safetensors", "temperature/optimizer_param_groups.json", "sac.safetensors",
+              "replay.safetensors", "generators.safetensors", "trainer_state.json"):
         assert (ck / "training_state" / f).is_file(), f
+    assert json.loads((ck / "training_state" / "training_step.json").read_text())["step"] == a.env_steps
+    saved_cfg = json.loads((pm / "train_config.json").read_text())
+    assert saved_cfg["policy"]["l_max"] == 15 and saved_cfg["sac"]["utd"] == 1 and saved_cfg["budget"]["cost"] == 20.0
     info = json.loads((ck / "eval_info.json").read_text())
     assert info["episodes"] == 2 and 0.0 <= info["success_rate"] <= 1.0
     assert info["episode_lengths"] == [30, 30] and info["episode_length"]["mean"] == 30
@@ -177,8 +211,12 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     # resume: everything the run had at its last checkpoint comes back (weights, target, Adam states,
     # temperature, replay buffer and its sampler, every generator, counters, env init-state counters)
     final = {"sac": {k: v.clone() for k, v in a.sac.state_dict().items()},
-             "train": flatten_state(a.sac.training_state())[0], "replay": a.replay.state_dict(),
+             "train": a.sac.training_state(), "replay": a.replay.state_dict(),
+             "optim": {k: o.state_dict() for k, o in a.sac.optimizers.items()},
              "explore": a.explore_gen.get_state(), "augment": a.augment_gen.get_state()}
+    before = _scalars(a_out / "tensorboard")
+    restored_step = a.env_steps
+    assert restored_step in [s for s, _ in before["train/chunk_length"]]
     saved_wall = json.loads((ck / "training_state" / "trainer_state.json").read_text())["wall_time_s"]
     assert 0 < saved_wall < a.wall_time_s  # the evaluation after saving is counted in the run's total
     (ck / "eval_info.json").unlink()  # as if the session had ended during this checkpoint's evaluation
@@ -188,8 +226,13 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     assert resumed.next_eval == a.next_eval and resumed.env.resets.tolist() == a_resets
     for name, p in resumed.sac.state_dict().items():
         assert torch.equal(p, final["sac"][name]), name
-    tr_state = flatten_state(resumed.sac.training_state())[0]
-    assert all(torch.equal(tr_state[k], final["train"][k]) for k in final["train"])
+    tr_state = resumed.sac.training_state()
+    assert tr_state.keys() == final["train"].keys() and all(torch.equal(tr_state[k], final["train"][k]) for k in tr_state)
+    for name, opt in resumed.sac.optimizers.items():  # Adam moments and step counts
+        sd, ref = opt.state_dict(), final["optim"][name]
+        assert sd["param_groups"] == ref["param_groups"] and sd["state"].keys() == ref["state"].keys()
+        for i in ref["state"]:
+            assert all(torch.equal(sd["state"][i][k], ref["state"][i][k]) for k in ref["state"][i]), (name, i)
     rb = resumed.replay.state_dict()
     assert len(resumed.replay) == len(a.replay) > 0 and all(torch.equal(rb[k], final["replay"][k]) for k in rb)
     assert torch.equal(resumed.explore_gen.get_state(), final["explore"])
@@ -203,25 +246,29 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     assert resumed.env_steps >= 40 and len(hist2) == 2 and hist2[-1]["env_steps"] == resumed.env_steps
     assert resumed.wall_time_s > saved_wall
     assert latest_checkpoint(a_out) != ck
+    # TensorBoard keeps what the first session logged at the restored step, and drops nothing before it
+    after = _scalars(a_out / "tensorboard")
+    at_restored = [v for s, v in after["train/chunk_length"] if s == restored_step]
+    assert at_restored == [v for s, v in before["train/chunk_length"] if s == restored_step] and len(at_restored) == 1
+    assert [p for p in after["train/chunk_length"] if p[0] <= restored_step] == before["train/chunk_length"]
+    assert max(s for s, _ in after["train/chunk_length"]) == resumed.env_steps
 
 
 @pytest.mark.slow
 def test_modes_share_one_code_path(env, backbone, tmp_path, monkeypatch):
     """Soft c, hard budget (dual ascent), fixed QF, plain DSRL, full noise and prefix features: two
     decision rounds each through the same Trainer._round."""
-    from torch.utils.tensorboard import SummaryWriter
-
     from tarc_core.lagrangian import DualAscent
+    from tarc_core.logger import TrainLogger
     from tarc_core.smdp import decision_query_ratio
 
     monkeypatch.setattr(env, "max_episode_steps", 400)  # no episode ends in these few rounds
     obs = env.reset()
-    w = SummaryWriter(str(tmp_path / "tb"))
+    w = TrainLogger(tmp_path / "tb", total=10_000, progress=False)
 
-    def rounds(**kw):
+    def rounds(tag="x", **kw):
         nonlocal obs
-        cfg = _cfg(tmp_path / kw.get("tag", "x"), **{k: v for k, v in kw.items() if k != "tag"},
-                   sac=SACConfig(utd=1, batch_size=4, warmup=2, replay_size=16))
+        cfg = _cfg(tmp_path / tag, sac={"batch_size": 4, "warmup": 2, "replay_size": 16}, **kw)
         tr = Trainer(cfg, env=env, backbone=backbone)
         ep = tr._fresh_episodes(2)
         costs = []
@@ -231,26 +278,26 @@ def test_modes_share_one_code_path(env, backbone, tmp_path, monkeypatch):
             assert info["pi0_batch"] == 2  # one pi0 pass serves both envs
         return tr, costs, tr.replay.last(4)
 
-    tr, costs, last = rounds(budget=0.05, cost=20.0, l_min=5, l_max=50)
-    dual = DualAscent(0.05, tr.cfg.dual_lr, init=20.0, max_value=tr.cfg.dual_max)
+    tr, costs, last = rounds(budget={"k": 0.05, "cost": 20.0}, policy={"l_max": 50})
+    dual = DualAscent(0.05, tr.cfg.budget.dual_lr, init=20.0, max_value=tr.cfg.budget.dual_max)
     t = [0, 0, int(last.steps[0]), int(last.steps[1])]
     expected = [dual.update(decision_query_ratio(torch.tensor(t[: 2 * (r + 1)]), last.steps[: 2 * (r + 1)], GAMMA))
                 for r in range(2)]
     assert costs == pytest.approx(expected) and costs[0] != 20.0  # c follows eq. 4
     assert tr.sac.num_updates == 2 * 2  # utd (1) per stored transition once the 2 warm-up ones are in
 
-    tr, costs, last = rounds(qf=7, tag="qf")
+    tr, costs, last = rounds(policy={"fixed_length": 7}, tag="qf")
     assert last.steps.tolist() == [7, 7, 7, 7] and costs == [20.0, 20.0]
     assert tr.policy_cfg.steering_action_dim == 32 and last.action.shape == (4, 32)  # no chunk-length head
 
     tr, costs, last = rounds(dsrl=True, tag="dsrl")
     assert last.steps.tolist() == [20] * 4 and last.reward.tolist() == [-1.0] * 4 and costs == [0.0, 0.0]
 
-    tr, _, last = rounds(noise="full", tag="full")
+    tr, _, last = rounds(policy={"noise_shape": "full"}, tag="full")
     assert last.action.shape == (4, 50 * 32 + 1)
 
     calls = backbone.prefix_calls
-    tr, _, last = rounds(encoder="prefix", tag="prefix")
+    tr, _, last = rounds(policy={"encoder": "prefix"}, tag="prefix")
     assert set(last.obs) == {"features", "state"} and last.obs["features"].shape == (4, backbone.feature_dim)
     assert backbone.prefix_calls > calls
     w.close()

@@ -2,11 +2,11 @@
 
 lerobot's scripts (``lerobot-eval``, ``lerobot-train``, ``lerobot-record`` ...) call
 ``register_third_party_plugins()``, which imports this package because its distribution name
-starts with ``lerobot_policy_``. Importing ``tarc_vla.configuration_tarc`` registers ``TarcConfig``
-under ``"tarc"``; lerobot's factory then finds ``tarc_vla.modeling_tarc.TarcPolicy`` and
-``tarc_vla.processor_tarc.make_tarc_pre_post_processors`` by its naming convention.
+starts with ``lerobot_policy_``. Importing ``tarc_vla.policy.configuration_tarc`` registers
+``TarcConfig`` under ``"tarc"``; lerobot's factory then finds ``tarc_vla.policy.modeling_tarc.TarcPolicy``
+and ``tarc_vla.policy.processor_tarc.make_tarc_pre_post_processors`` by its naming convention.
 """
 
-from tarc_vla.configuration_tarc import TarcConfig
+from tarc_vla.policy.configuration_tarc import TarcConfig
 
 __all__ = ["TarcConfig"]

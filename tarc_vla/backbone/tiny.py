@@ -112,7 +112,7 @@ def tiny_dims(dims: TinyDims):
 
 def libero_task_strings() -> list[str]:
     """Every task instruction of the LIBERO suites shipped with hf-libero (the tokenizer's corpus)."""
-    from tarc_vla.assets import configure_libero
+    from tarc_vla.env.assets import configure_libero
 
     configure_libero()
     from libero.libero import benchmark
@@ -169,7 +169,7 @@ def build_tiny_pi0(seed: int = 0, dims: TinyDims = TinyDims(), device: str = "cp
     """Build the tiny pi0 (random weights from ``seed``) and its processors.
 
     Returns ``(policy, preprocessor, postprocessor, tokenizer)``. With the default dims and stats
-    (zero mean, unit std) it is for tests and smoke runs only; :mod:`tarc_vla.pretrain` builds a
+    (zero mean, unit std) it is for tests and smoke runs only; :mod:`tarc_vla.base.pretrain` builds a
     larger size with a dataset's stats here and trains it.
     """
     from lerobot.policies.pi0 import PI0Policy

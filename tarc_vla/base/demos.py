@@ -1,12 +1,11 @@
 """``tarc-vla demos``: scripted-expert demonstrations for LIBERO, recorded as a LeRobotDataset.
 
-Two passes, because rendering is what costs (libero_expert.md: ~70 steps/s without a renderer,
-~8 steps/s with two 256x256 cameras):
+Two passes, because rendering is what costs (two 256x256 cameras slow the simulation several-fold):
 
 1. **Roll out without rendering.** :class:`PrivilegedEnv` is LIBERO's control env with the cameras
    and the offscreen renderer off; its reset mirrors lerobot's ``LiberoEnv.reset`` step for step
    (hard reset, init state, 10 settle steps with the gripper open). The scripted expert
-   (:mod:`tarc_vla.expert`) acts on the simulator's true state from the official init states and
+   (:mod:`tarc_vla.base.expert`) acts on the simulator's true state from the official init states and
    from randomised starts (:func:`random_start`: objects moved beyond the task's placement
    regions, the arm pushed away). Each rollout ends at the first success, as lerobot's env does,
    or at the suite's step cap; only successes are kept.
@@ -26,26 +25,8 @@ The dataset's features follow the public LIBERO datasets the pi0 LIBERO checkpoi
 episode lengths, replay check) is printed and written to ``DIR/demos_summary.json``, and the
 start states of the recorded episodes to ``DIR/demos_start_states.npz``.
 
-Expert success measured with ``--rollouts-only`` (libero_90, 400-step cap; "init" = official init
-states 0..N-1, "random" = :func:`random_start` with the default perturbation, seed 0):
-
-  ====  ==========================================  ============  ===========  ===============
-  task  instruction                                  init          random       length (succ.)
-  ====  ==========================================  ============  ===========  ===============
-  57    cream cheese -> tray (the paper's task)      50/50         30/30        110 +- 3
-  55    alphabet soup -> tray                        20/20         10/10        104 +- 4
-  59    tomato sauce -> tray                         20/20         10/10         84 +- 4
-  61    chocolate pudding -> tray                    20/20         10/10        111 +- 4
-  47    cream cheese box -> basket                   20/20          9/10         94 +- 3
-  58    ketchup -> tray (a standing bottle)          19/20          9/10        113 +- 4
-  56    butter -> tray                               20/20          7/10         87 +- 8
-  51    butter -> basket                             19/20          7/10         91 +- 4
-  ====  ==========================================  ============  ===========  ===============
-
-(``tarc-vla demos --task 47,51,55,56,58,59,61 --episodes 20 --random-starts 10 --rollouts-only --out DIR``
-and ``--task 57 --episodes 50 --random-starts 30``.) The failures seen are descents that stall: a
-finger lands on a neighbouring object (random starts can move the object next to another), the
-expert retries until the step cap. Run ``tarc-vla demos --help`` for the options.
+The expert's measured success per task is in ``benchmarks/results/vla_expert.md``. Run
+``tarc-vla demos --help`` for the options.
 """
 
 from __future__ import annotations
@@ -62,8 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tarc_vla.expert import ExpertConfig, PickPlaceExpert, PickPlaceSpec, StateReader, pick_place_spec
-from tarc_vla.libero_env import validate_task
+from tarc_vla.base.expert import ExpertConfig, PickPlaceExpert, PickPlaceSpec, StateReader, pick_place_spec
+from tarc_vla.env.libero_env import validate_task
 
 #: Camera keys of the dataset, as lerobot's LIBERO env names them after its processor.
 IMAGE_KEYS = ("observation.images.image", "observation.images.image2")
@@ -75,11 +56,11 @@ ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
 # LIBERO access
 # ------------------------------------------------------------------------------------------------
 def _libero():
-    """Provision assets offline (tarc_vla.assets), then import hf-libero and lerobot's LIBERO env."""
+    """Check the assets are provisioned (``tarc-vla setup``), then import hf-libero and lerobot's LIBERO env."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless; Mesa's software EGL works without a GPU
-    from tarc_vla.assets import ensure_assets
+    from tarc_vla.env.assets import require_assets
 
-    ensure_assets(verbose=False)
+    require_assets()
     import lerobot.envs.libero as lerobot_libero
     from libero.libero import get_libero_path
     from libero.libero.envs.env_wrapper import ControlEnv
@@ -211,7 +192,7 @@ def rollout_expert(penv: PrivilegedEnv, start_state: np.ndarray, max_steps: int,
 
 @dataclass
 class RandomStartConfig:
-    """Randomised starts (defaults: the perturbations libero_expert.md reports the expert handles)."""
+    """Randomised starts (defaults: perturbations the expert was measured to handle on task 57)."""
 
     object_xy: float = 0.06  # object moved uniformly by up to this in x and y [m]
     object_yaw_deg: float = 15.0  # and turned by up to this about z
@@ -600,7 +581,7 @@ def run_demos(args: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> None:
-    """``python -m tarc_vla.demos ...`` (the same options as ``tarc-vla demos``)."""
+    """``python -m tarc_vla.base.demos ...`` (the same options as ``tarc-vla demos``)."""
     parser = argparse.ArgumentParser(prog="tarc-vla")
     sub = parser.add_subparsers(dest="command", required=True)
     add_demos_parser(sub)

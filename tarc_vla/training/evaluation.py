@@ -3,7 +3,7 @@
 Every env runs the deterministic policy (the actor's mode): at each decision the envs that are
 waiting at a decision point share one pi0 pass, then execute their own L actions. Episode ``e``
 starts from LIBERO's official init state ``e`` (mod the number of states), so every evaluation of
-every run sees the same episodes (the paper compares checkpoints "over 10 rollouts" on a fixed
+every run sees the same episodes (the paper compares checkpoints over 10 rollouts on a fixed
 episode set).
 
 The returned dict (written as ``eval_info.json``) holds:
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .modeling_tarc import TarcPolicy, _index_batch
+from tarc_vla.policy.modeling_tarc import TarcPolicy, index_batch
 
 __all__ = ["evaluate", "summary_stats"]
 
@@ -55,7 +55,7 @@ def evaluate(policy: TarcPolicy, env, episodes: int = 10, video_dir: Path | None
     chunk_size, act_dim = policy.config.chunk_size, policy.config.env_action_dim
     while running.any():
         idx = torch.from_numpy(np.flatnonzero(running))
-        sub = obs if idx.numel() == n else _index_batch(obs, idx)
+        sub = obs if idx.numel() == n else index_batch(obs, idx)
         decision, chunk = policy.query(sub, deterministic=True)
         actions = torch.zeros(n, chunk_size, act_dim)
         actions[idx] = chunk.float()

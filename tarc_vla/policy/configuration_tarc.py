@@ -2,33 +2,40 @@
 
 The policy steers pi0 through its initial flow noise (DSRL) and, in addition, chooses how many of
 the chunk's actions L are executed before pi0 is queried again (the time-adaptive policy of the
-paper, section 3; L in [l_min, l_max], default [5, 50]). Defaults are the DSRL settings for pi0 on
-LIBERO (vla.md) and the paper's VLA settings (section 4): 64x64 agentview CNN + 8-D proprio, actor
-MLP 3x128, a 10-Q critic ensemble 3x128 with LayerNorm, tanh-bounded noise of magnitude 1.0.
+paper, section 3; L in [l_min, l_max], default [5, 50]). Defaults are DSRL's settings for pi0 on
+LIBERO and the paper's VLA settings (section 4): 64x64 agentview CNN + 8-D proprio, actor MLP
+3x128, a 10-Q critic ensemble 3x128 with LayerNorm, tanh-bounded noise of magnitude 1.0.
 
 Registered with lerobot (``@PreTrainedConfig.register_subclass("tarc")``) so that a TARC checkpoint
 folder (``pretrained_model/``) loads through lerobot's factory (``lerobot-eval --policy.path=...``):
-lerobot resolves ``tarc_vla.modeling_tarc.TarcPolicy`` and
-``tarc_vla.processor_tarc.make_tarc_pre_post_processors`` from this module's name.
+lerobot resolves ``tarc_vla.policy.modeling_tarc.TarcPolicy`` and
+``tarc_vla.policy.processor_tarc.make_tarc_pre_post_processors`` from this module's name.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import torch
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-from . import DEFAULT_BASE
-from .validation import check_lengths, check_qf
+from tarc_vla import DEFAULT_BASE
+from tarc_vla.settings import flag_of
 
-__all__ = ["TarcConfig", "NOISE_SHAPES", "ENCODERS", "DEFAULT_BASE_ID"]
+__all__ = ["TarcConfig", "NOISE_SHAPES", "ENCODERS", "DTYPES", "resolve_device"]
 
 NOISE_SHAPES = ("tiled", "full")
 ENCODERS = ("cnn", "prefix")
-# The public pi0 checkpoint fine-tuned on LIBERO (the paper's base controller).
-DEFAULT_BASE_ID = DEFAULT_BASE
+DTYPES = ("float32", "bfloat16")
+
+
+def resolve_device(device: str | None) -> str:
+    """``"auto"`` (or None): cuda when available, else cpu; any other name as given."""
+    if device in (None, "auto"):
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return device
 
 
 def _libero_inputs() -> dict[str, PolicyFeature]:
@@ -72,20 +79,30 @@ class TarcConfig(PreTrainedConfig):
         actor_hidden: actor MLP (3 x 128); critic_hidden, num_q: Q ensemble (10 x 3 x 128, LayerNorm).
     """
 
-    base: str = DEFAULT_BASE_ID
-    base_dtype: str = "float32"
+    base: str = field(default=DEFAULT_BASE, metadata={
+        "help": "frozen pi0: Hub id, local lerobot checkpoint folder, or 'tiny' (random small pi0, offline smoke runs only)"})
+    base_dtype: str = field(default="float32", metadata={
+        "flag": "--dtype", "choices": DTYPES, "help": "dtype of the frozen pi0"})
+    device: str | None = field(default="auto", metadata={
+        "help": "torch device: auto (cuda if available), cpu, cuda, cuda:1 ..."})
     chunk_size: int = 50
     noise_dim: int = 32
     env_action_dim: int = 7
 
-    noise_shape: str = "tiled"
+    noise_shape: str = field(default="tiled", metadata={
+        "flag": "--noise", "choices": NOISE_SHAPES,
+        "help": "steering noise: one 32-D vector tiled over the chunk, or full 50x32"})
     action_magnitude: float = 1.0
 
-    l_min: int = 5
-    l_max: int = 50
-    fixed_length: int | None = None
+    l_min: int = field(default=5, metadata={"help": "shortest chunk length L"})
+    l_max: int = field(default=50, metadata={"help": "longest chunk length L (<= pi0's chunk size)"})
+    fixed_length: int | None = field(default=None, metadata={
+        "flag": "--qf", "metavar": "N",
+        "help": "fixed query frequency: execute N actions, re-query (no chunk-length head)"})
 
-    encoder: str = "cnn"
+    encoder: str = field(default="cnn", metadata={
+        "choices": ENCODERS,
+        "help": "steering observation: 64x64 agentview CNN, or pi0's prefix features"})
     image_key: str = f"{OBS_IMAGES}.image"
     state_key: str = OBS_STATE
     image_size: int = 64
@@ -112,23 +129,26 @@ class TarcConfig(PreTrainedConfig):
     )
 
     def __post_init__(self) -> None:
+        self.device = resolve_device(self.device)  # before lerobot's own (noisy) auto-selection
         super().__post_init__()
         if not self.input_features:
             self.input_features = _libero_inputs()
         if not self.output_features:
             self.output_features = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(self.env_action_dim,))}
-        self.validate()
+        self._validate()
 
-    def validate(self) -> None:
-        """One-line ValueErrors naming the bad value and what is allowed."""
-        if self.noise_shape not in NOISE_SHAPES:
-            raise ValueError(f"noise_shape {self.noise_shape!r} is unknown; allowed: {', '.join(NOISE_SHAPES)}")
-        if self.encoder not in ENCODERS:
-            raise ValueError(f"encoder {self.encoder!r} is unknown; allowed: {', '.join(ENCODERS)}")
-        if self.base_dtype not in ("float32", "bfloat16"):
-            raise ValueError(f"base_dtype {self.base_dtype!r} is unknown; allowed: float32, bfloat16")
-        check_lengths(self.l_min, self.l_max, self.chunk_size)
-        check_qf(self.fixed_length, self.chunk_size)
+    def _validate(self) -> None:
+        """One-line ValueErrors naming the bad value (by its flag) and what is allowed."""
+        for name, allowed in (("noise_shape", NOISE_SHAPES), ("encoder", ENCODERS), ("base_dtype", DTYPES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{flag_of(TarcConfig, name)} {getattr(self, name)!r} is unknown; "
+                                 f"allowed: {', '.join(allowed)}")
+        for name in ("l_min", "l_max", "fixed_length"):
+            v = getattr(self, name)
+            if v is not None and not 1 <= v <= self.chunk_size:
+                raise ValueError(f"{flag_of(TarcConfig, name)} {v} is outside [1, {self.chunk_size}] (pi0's chunk size)")
+        if self.l_min > self.l_max:
+            raise ValueError(f"--l-min {self.l_min} is larger than --l-max {self.l_max}; need l-min <= l-max")
         if not self.action_magnitude > 0:
             raise ValueError(f"action_magnitude must be > 0, got {self.action_magnitude}")
 

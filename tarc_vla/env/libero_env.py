@@ -3,15 +3,15 @@
 A TARC decision executes the first L actions of a pi0 chunk (a "hold") and then queries again
 (paper section 4). The policy only looks at the observation at the decision point, so the env
 steps physics-only during a hold and renders its two cameras once, at the hold's last step -- the
-main speed lever on a CPU (vla.md: one camera render costs 47-74 ms; physics ~75 steps/s).
+main speed lever on a CPU (``benchmarks/results/vla_speed.json`` has the measured split).
 
 How the render gate works (robosuite 1.4): each camera is an ``Observable`` whose timer samples its
 sensor at most once per control step. :class:`_CameraGate` wraps each camera sensor so that, while
 the gate is closed, the sensor returns a blank frame instead of rendering; the observables' timers
 run exactly as before, so when the gate opens for the hold's last step the frame is rendered at the
 same sub-step as with rendering every step -- bit-identical frames at decision points
-(``record_frames=True`` keeps the gate open and stores every frame; benchmarks/vla_speed.py checks
-the identity). If the episode ends early by success, the final (terminal) frame is rendered on
+(``record_frames=True`` keeps the gate open and stores every frame; ``benchmarks/vla_speed.py``
+checks the identity). If the episode ends early by success, the final (terminal) frame is rendered on
 demand after the step; it is never a decision point.
 
 Everything else is lerobot's env unchanged: 256x256 images, the suite's step cap (400 for
@@ -119,9 +119,9 @@ class LiberoVecEnv:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless; Mesa's software EGL works without a GPU
-        from tarc_vla.assets import ensure_assets
+        from tarc_vla.env.assets import require_assets
 
-        ensure_assets(verbose=True)
+        require_assets()
         from lerobot.envs.libero import TASK_SUITE_MAX_STEPS, LiberoEnv, _get_suite
         from lerobot.envs.utils import preprocess_observation
         from lerobot.processor import PolicyProcessorPipeline

@@ -1,7 +1,7 @@
 """Scripted privileged-state expert for LIBERO pick-and-place ("put X in Y") tasks.
 
 The expert generates the demonstrations that the pi0-class base policy is behaviour-cloned on
-(issue #5, part 1). It reads the simulator's true state -- end-effector pose, finger positions,
+(``tarc-vla demos``, then ``tarc-vla pretrain``). It reads the simulator's true state -- end-effector pose, finger positions,
 the object's collision boxes and the target's containment region -- never the cameras, so it runs
 with the renderer off. Its actions follow LIBERO's OSC_POSE delta convention (7-D in [-1, 1] at
 20 Hz): ``a[0:3]`` world-frame position delta (x 0.05 m), ``a[3:6]`` world-frame axis-angle
@@ -17,7 +17,7 @@ grasp is retried.
 
 Accepts any task whose goal is one ``(In object region)`` predicate (:func:`pick_place_spec`);
 measured on libero_90's LIVING_ROOM_SCENE1-3 "pick up the ... and put it in the basket/tray"
-family (success rates in the notes of :mod:`tarc_vla.demos`); the drawer and desk-caddy tasks
+family (success rates in ``benchmarks/results/vla_expert.md``); the drawer and desk-caddy tasks
 with the same goal form are untested.
 """
 
@@ -36,7 +36,7 @@ TOP_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 @dataclass
 class ExpertConfig:
-    """Gains, waypoint offsets and phase lengths (defaults: the controller of libero_expert.md)."""
+    """Gains, waypoint offsets and phase lengths (defaults: tuned on libero_90 task 57)."""
 
     pos_gain: float = 20.0  # a_pos = clip(pos_gain * (target - eef), -1, 1); 1 ~ 1 cm per step
     rot_gain: float = 3.0  # a_rot = clip(rot_gain * axis-angle error [rad], -1, 1)

@@ -35,7 +35,7 @@ from torch import Tensor, nn
 from lerobot.policies.pretrained import PreTrainedPolicy
 from tarc_core.networks import EnsembleQ, SquashedNormal, TanhGaussianHead, mlp
 
-from .configuration_tarc import TarcConfig
+from tarc_vla.policy.configuration_tarc import TarcConfig
 
 __all__ = [
     "TarcPolicy",
@@ -227,7 +227,7 @@ class Decision:
     lengths: Tensor  # [B] int64 chunk length L
 
 
-def _index_batch(batch: dict, idx: Tensor) -> dict:
+def index_batch(batch: dict, idx: Tensor) -> dict:
     """Rows ``idx`` of a lerobot observation batch (tensors and per-env lists such as ``task``)."""
     out = {}
     n = None
@@ -254,7 +254,6 @@ class TarcPolicy(PreTrainedPolicy):
 
     def __init__(self, config: TarcConfig, **kwargs):
         super().__init__(config)
-        config.validate()
         self.config = config
         self.actor = SteeringActor(config)
         self.critic = SteeringCritic(config)
@@ -264,9 +263,9 @@ class TarcPolicy(PreTrainedPolicy):
     # -------------------------------------------------------------- the frozen base
     @property
     def backbone(self):
-        """The frozen pi0 (``tarc_vla.backbone.Pi0Backbone``), loaded from ``config.base`` on first use."""
+        """The frozen pi0 (``tarc_vla.backbone.pi0.Pi0Backbone``), loaded from ``config.base`` on first use."""
         if self.__dict__["_backbone"] is None:
-            from .backbone import Pi0Backbone
+            from tarc_vla.backbone.pi0 import Pi0Backbone
 
             device = str(self.config.device or "cpu")
             self.__dict__["_backbone"] = Pi0Backbone.load(self.config.base, device=device, dtype=self.config.base_dtype)
@@ -333,7 +332,7 @@ class TarcPolicy(PreTrainedPolicy):
             self.decision_lengths = [[] for _ in range(B)]
         need = torch.nonzero(self._pos >= self._length).flatten()
         if need.numel():
-            sub = batch if need.numel() == B else _index_batch(batch, need)
+            sub = batch if need.numel() == B else index_batch(batch, need)
             decision, chunk = self.query(sub, deterministic=True)
             self._chunk[need] = chunk.float().cpu()
             self._length[need] = decision.lengths

@@ -17,7 +17,7 @@ from lerobot.processor import PolicyProcessorPipeline
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 from lerobot.lerobot_types import PolicyAction
 
-from .configuration_tarc import TarcConfig
+from tarc_vla.policy.configuration_tarc import TarcConfig
 
 __all__ = ["make_tarc_pre_post_processors"]
 

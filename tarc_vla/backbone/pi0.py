@@ -9,7 +9,7 @@ processors, loaded from
 * a local folder in lerobot's checkpoint layout (``config.json`` + ``model.safetensors`` + the
   ``policy_preprocessor.json`` / ``policy_postprocessor.json`` files, or a checkpoint folder that
   holds them in ``pretrained_model/``), or
-* ``"tiny"``: :mod:`tarc_vla.tiny`'s small random-weight pi0 (tests and smoke runs only).
+* ``"tiny"``: :mod:`tarc_vla.backbone.tiny`'s small random-weight pi0 (tests and smoke runs only).
 
 One :meth:`Pi0Backbone.sample_chunk` call is one pi0 forward pass (a prefix pass plus 10 Euler
 denoising steps) for the whole batch; :attr:`calls` counts them (the query count that the query cost
@@ -29,7 +29,7 @@ from urllib.parse import urlparse
 
 import torch
 
-from . import DEFAULT_BASE  # the public pi0 LIBERO checkpoint (re-exported here)
+from tarc_vla import DEFAULT_BASE  # the public pi0 LIBERO checkpoint (re-exported here)
 
 _HUB_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _DTYPES = ("float32", "bfloat16")
@@ -141,7 +141,7 @@ class Pi0Backbone:
         if base == "tiny":  # written to a scratch folder, then loaded like any checkpoint: one code path
             import tempfile
 
-            from tarc_vla.tiny import save_tiny_pi0
+            from tarc_vla.backbone.tiny import save_tiny_pi0
 
             with tempfile.TemporaryDirectory(prefix="tarc_tiny_pi0_") as tmp:
                 folder = save_tiny_pi0(tmp, seed=seed)
@@ -190,7 +190,7 @@ class Pi0Backbone:
         from lerobot.policies.factory import make_pre_post_processors
         from lerobot.policies.pi0 import PI0Config, PI0Policy
 
-        from tarc_vla.tiny import TOKENIZER_DIR, read_tiny_dims, tiny_dims
+        from tarc_vla.backbone.tiny import TOKENIZER_DIR, read_tiny_dims, tiny_dims
 
         try:
             config = PreTrainedConfig.from_pretrained(source)
@@ -239,7 +239,7 @@ class Pi0Backbone:
     def sample_chunk(self, obs: dict, noise: torch.Tensor) -> torch.Tensor:
         """One pi0 pass: [B, chunk_size, action_dim] float32 CPU unnormalised env actions.
 
-        ``obs`` is the batched dict of :class:`tarc_vla.libero_env.LiberoVecEnv` (lerobot's LIBERO
+        ``obs`` is the batched dict of :class:`tarc_vla.env.libero_env.LiberoVecEnv` (lerobot's LIBERO
         format after its env processor). The same noise gives the same chunk.
         """
         batch = self.preprocess(obs)

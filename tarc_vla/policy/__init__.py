@@ -1,0 +1,1 @@
+"""The lerobot policy "tarc": its configuration, model and processors (lerobot's module naming)."""

@@ -1,0 +1,1 @@
+"""The steering trainer (SAC on the semi-Markov problem), its configuration, evaluation and checkpoints."""
