@@ -3,12 +3,19 @@
     python -m benchmarks.rccar_speed sim                       # env steps/s at 2048 cars, eager vs compiled
     python -m benchmarks.rccar_speed ppo --from-study          # wall-clock figures from the study's runs
     python -m benchmarks.rccar_speed ppo --minutes 15          # or train PPO-30Hz and TARC-4 here
+    python -m benchmarks.rccar_speed vs-jax --jax-python J --checkout C   # PPO throughput, ours vs the authors'
 
 ``sim`` steps ``RCCarVecEnv`` (dynamics, reward, delay line, observation, auto-reset) with random
 actions and reports env steps per second, the eager and the ``torch.compile`` step side by side.
 ``ppo`` reports (a) the wall-clock PPO-30Hz needs to first reach 90% of its final unpenalised
 training return and (b) whether, and after how much training wall-clock, TARC-4 parks from the
 nominal start (nominal car, the hardware's success test: within 5 cm, 0.2 rad, below 0.5 m/s).
+``vs-jax`` times PPO training (decisions per second, warm-up and compilation excluded) of ours and
+of the authors' JAX/Brax code side by side, alternating, pinned to the same cores, for TARC-4 and
+PPO-30Hz at 256 and 2048 cars (Brax batch semantics: batch = cars / 2 sequences x 32 minibatches,
+unroll 10, 4 passes), and splits our time into rollout and update. The authors' half needs a local
+checkout of their code and a Python with JAX and Brax (``benchmarks/rccar_speed_jax.py`` runs there);
+without them it is skipped with a message and only our numbers are written.
 Results go to ``benchmarks/results/rccar_speed.json``.
 """
 
@@ -17,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -40,8 +48,6 @@ def sim_throughput(num_envs: int = 2048, steps: int = 300, threads: int = 2) -> 
     from robots.rccar.env import RCCarVecEnv
 
     torch.set_num_threads(threads)
-    import os
-
     out: dict[str, Any] = {"num_envs": num_envs, "threads": threads, "steps": steps,
                            "load_average_before": os.getloadavg(), "cpus": os.cpu_count()}
     g = torch.Generator().manual_seed(0)
@@ -156,6 +162,93 @@ def ppo_here(minutes: float, envs: int, work: Path, which: str = "both", chunk: 
     return out
 
 
+VS_JAX_CONFIGS = (("tarc4", 256), ("ppo30", 256), ("tarc4", 2048), ("ppo30", 2048))
+
+
+def ours_decisions_per_s(variant: str, envs: int, steps: int, threads: int) -> dict[str, Any]:
+    """Our PPO (the ``tarc rccar train`` path) for ``steps`` training steps after one warm-up step."""
+    from robots.rccar import SPEC
+    from robots.rccar.config import RCCarTrainConfig
+    from tarc_core.ppo import PPORunner
+
+    torch.set_num_threads(threads)
+    kw = dict(variant="tarc", max_hold=4) if variant == "tarc4" else dict(variant="fixed", rate=30.0)
+    cfg = RCCarTrainConfig(num_envs=envs, compile=True, seed=0, **kw)
+    ppo = SPEC.ppo_config(cfg)
+    runner = PPORunner(SPEC.make_env(cfg, gamma=ppo.gamma), ppo, progress=False)
+    split = {"rollout": 0.0, "update": 0.0}
+    rollout, update = runner._rollout, runner._update
+
+    def timed(name, fn):
+        def wrapper(*a):
+            t = time.perf_counter()
+            out = fn(*a)
+            split[name] += time.perf_counter() - t
+            return out
+        return wrapper
+
+    t = time.perf_counter()
+    runner.learn(1)  # warm-up: compiles the simulator step for this batch size
+    warm = time.perf_counter() - t
+    runner._rollout, runner._update = timed("rollout", rollout), timed("update", update)
+    ticks0, t = runner.env_steps, time.perf_counter()
+    for _ in range(steps):
+        runner.learn(runner.env_steps + 1)
+    wall = time.perf_counter() - t
+    decisions = steps * ppo.decisions_per_training_step
+    return {"decisions_per_s": decisions / wall, "env_steps_per_s": (runner.env_steps - ticks0) / wall,
+            "seconds": wall, "training_steps": steps, "warmup_s": warm, "batch_size": ppo.batch_size,
+            "split_s": split, "update_fraction": split["update"] / wall}
+
+
+def theirs_decisions_per_s(jax_python: str, checkout: str, variant: str, envs: int, steps: int,
+                           cores: list[int]) -> dict[str, Any]:
+    """The authors' jitted training steps, in their Python, pinned to ``cores`` (benchmarks/rccar_speed_jax.py)."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parent / "rccar_speed_jax.py"
+    cmd = [jax_python, str(script), "--checkout", checkout, "--variant", variant, "--envs", str(envs),
+           "--batch-size", str(envs // 2), "--steps", str(steps), "--repeats", "2"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=lambda: os.sched_setaffinity(0, cores),
+                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    if proc.returncode != 0:
+        print(proc.stderr[-2000:], file=sys.stderr)
+        raise SystemExit(f"the authors' benchmark failed (exit {proc.returncode}); its stderr is above")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int, threads: int) -> dict[str, Any]:
+    """Ours and theirs, alternating ``rounds`` times per configuration; the best of each is kept."""
+    cores = sorted(os.sched_getaffinity(0))[:threads]
+    os.sched_setaffinity(0, cores)
+    have_jax = bool(jax_python and checkout and Path(checkout).expanduser().is_dir())
+    if not have_jax:
+        print("vs-jax: no --jax-python / --checkout of the authors' code given (or not found): timing ours only")
+    out: dict[str, Any] = {"cores": cores, "threads": threads, "training_steps_per_timing": steps, "rounds": rounds,
+                           "load_average_before": os.getloadavg(), "configs": {}}
+    for variant, envs in VS_JAX_CONFIGS:
+        key = f"{variant}_{envs}"
+        ours, theirs = [], []
+        for _ in range(rounds):
+            ours.append(ours_decisions_per_s(variant, envs, steps, threads))
+            if have_jax:
+                theirs.append(theirs_decisions_per_s(jax_python, str(Path(checkout).expanduser()), variant, envs,
+                                                     steps, cores))
+        best = max(ours, key=lambda r: r["decisions_per_s"])
+        row: dict[str, Any] = {"ours": best, "ours_all": [r["decisions_per_s"] for r in ours]}
+        if theirs:
+            tb = max(theirs, key=lambda r: r["decisions_per_s"])
+            row.update(theirs=tb, theirs_all=[r["decisions_per_s"] for r in theirs],
+                       ours_over_theirs=best["decisions_per_s"] / tb["decisions_per_s"])
+        out["configs"][key] = row
+        print(f"{key}: ours {best['decisions_per_s'] / 1e3:.1f}k decisions/s (update {100 * best['update_fraction']:.0f}%)"
+              + (f", theirs {row['theirs']['decisions_per_s'] / 1e3:.1f}k, ratio {row['ours_over_theirs']:.2f}"
+                 if theirs else ""), flush=True)
+    out["load_average_after"] = os.getloadavg()
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.rccar_speed", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -171,7 +264,18 @@ def main(argv: list[str] | None = None) -> None:
     q.add_argument("--which", choices=("both", "ppo30", "tarc4"), default="both")
     q.add_argument("--chunk", type=int, default=500_000, help="env steps between parking checks")
     q.add_argument("--no-compile", action="store_true")
+    v = sub.add_parser("vs-jax", help="PPO training throughput, ours vs the authors' JAX code, side by side")
+    v.add_argument("--jax-python", default=None, help="a Python with jax and brax (the authors' half is skipped without)")
+    v.add_argument("--checkout", default=None, help="local checkout of the authors' code")
+    v.add_argument("--steps", type=int, default=2, help="training steps per timing (default: 2)")
+    v.add_argument("--rounds", type=int, default=2, help="alternating timings per side and configuration")
+    v.add_argument("--threads", type=int, default=2, help="cores both sides are pinned to (default: 2)")
     args = p.parse_args(argv)
+    if args.cmd == "vs-jax":
+        if args.steps < 1 or args.rounds < 1 or args.threads < 1:
+            p.error("--steps, --rounds and --threads must be >= 1")
+        _merge("ppo_vs_jax", vs_jax(args.jax_python, args.checkout, args.steps, args.rounds, args.threads))
+        return
     if args.cmd == "sim":
         if args.envs < 1 or args.steps < 1 or args.threads < 1:
             p.error("--envs, --steps and --threads must be >= 1")

@@ -72,7 +72,7 @@ def _done(run: Run, steps: int) -> bool:
 def train_config(run: Run, args, work: Path):
     """The run's nested TrainConfig: the study's settings, then the method's mode (``dsrl``, ``qf`` =
     the policy's fixed chunk length, ``cost`` / ``budget`` = the budget's c / K)."""
-    from tarc_vla.settings import from_dict
+    from tarc_core.settings import from_dict
     from tarc_vla.training.config import TrainConfig
 
     mode = dict(run.mode)
@@ -125,7 +125,7 @@ def base_info(base: str) -> dict[str, Any]:
 
 def run_one(run: Run, args, work: Path) -> dict[str, Any]:
     """Train (or resume) one run; write ``RUNS/<name>.json`` with every checkpoint's evaluation."""
-    from tarc_vla.settings import to_dict
+    from tarc_core.settings import to_dict
     from tarc_vla.training.checkpoint import latest_checkpoint
     from tarc_vla.training.trainer import Trainer
 

@@ -19,8 +19,8 @@ import importlib
 import pkgutil
 import sys
 
-from robots.common.flags import add_flags, from_args, int_at_least
 from robots.common.spec import Command, RobotSpec
+from tarc_core.settings import add_flags, from_args, int_at_least
 
 __all__ = ["main", "build_parser", "discover"]
 

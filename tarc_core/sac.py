@@ -22,12 +22,13 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor, nn
 
 from tarc_core.replay import Transition
+from tarc_core.settings import setting
 from tarc_core.smdp import penalize, td_target
 
 __all__ = ["SACConfig", "SAC"]
@@ -35,21 +36,21 @@ __all__ = ["SACConfig", "SAC"]
 
 @dataclass
 class SACConfig:
-    """SAC hyperparameters; defaults = DSRL's pi0/LIBERO settings. Fields with a ``help`` are the
-    ones a command line exposes."""
+    """SAC hyperparameters; defaults = DSRL's pi0/LIBERO settings. The :func:`~tarc_core.settings.setting`
+    fields are the ones a command line exposes."""
 
     actor_lr: float = 1e-4
     critic_lr: float = 3e-4
     temperature_lr: float = 3e-4
-    batch_size: int = field(default=256, metadata={"help": "decision transitions per gradient step"})
+    batch_size: int = setting(256, "decision transitions per gradient step")
     tau: float = 0.005  # Polyak rate of the target critic
     init_temperature: float = 1.0
     backup_entropy: bool = False  # DSRL: no entropy term in the TD target
     target_entropy: float | None = None  # None -> -action_dim / 2 (DSRL)
     critic_reduction: str = "mean"  # how the ensemble is reduced for targets and the actor: "mean" | "min"
-    utd: int = field(default=20, metadata={"help": "gradient steps per decision transition"})
-    warmup: int = field(default=500, metadata={"help": "decision transitions with random actions before updates"})
-    replay_size: int = field(default=25_000, metadata={"help": "decision transitions kept"})
+    utd: int = setting(20, "gradient steps per decision transition")
+    warmup: int = setting(500, "decision transitions with random actions before updates")
+    replay_size: int = setting(25_000, "decision transitions kept")
     gamma: float = 0.999  # discount per env step; a decision held k steps is discounted gamma**k
 
     def __post_init__(self) -> None:

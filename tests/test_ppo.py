@@ -212,3 +212,25 @@ def test_previous_format_checkpoint_upgrades_and_resumes_exactly(tmp_path):
     torch.save({"format": "something-else"}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="is not a tarc-ppo-v2 checkpoint"):
         load_policy(tmp_path / "other.pt")
+
+
+@pytest.mark.parametrize("privileged", [False, True])
+def test_one_critic_pass_gives_the_next_values_of_two_passes(privileged):
+    """Inside a stored sequence the next observation is the next row's unless the episode ended, so the
+    loss's single critic pass yields V(s_{n+1}) equal (up to float rounding) to a pass over next_critic_obs."""
+    from tarc_core.ppo.algorithm import _state_and_next_values
+
+    cfg = _small_cfg(asymmetric_critic=privileged)
+    runner = PPORunner(_env(cfg, privileged=privileged), cfg, progress=False)
+    runner._start()
+    for _ in range(3):  # episodes of 30 steps end inside these sequences
+        d = runner._rollout(cost=0.1).data
+    done = d["terminated"] | d["truncated"]
+    assert bool(done.any()) and bool((~done).any())
+    keep = ~done[:-1]
+    assert torch.equal(d["next_critic_obs"][:-1][keep], d["critic_obs"][1:][keep])
+    values, next_values = _state_and_next_values(runner.policy, d)
+    with torch.no_grad():
+        torch.testing.assert_close(values, runner.policy.value(d["critic_obs"]))
+        torch.testing.assert_close(next_values, runner.policy.value(d["next_critic_obs"]))
+    assert values.requires_grad and not next_values.requires_grad

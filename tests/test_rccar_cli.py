@@ -50,7 +50,7 @@ def test_cli_discovers_the_rccar_spec_and_a_robots_own_commands(capsys):
     from dataclasses import dataclass
 
     from robots.cli import build_parser, discover
-    from robots.common.flags import int_at_least, option
+    from tarc_core.settings import int_at_least, setting
     from robots.common.spec import Command, RobotSpec
     from robots.rccar import SPEC
 
@@ -58,11 +58,11 @@ def test_cli_discovers_the_rccar_spec_and_a_robots_own_commands(capsys):
 
     @dataclass
     class ExportOptions:
-        checkpoint: str = option(help="run directory")
-        opset: int = option(17, "ONNX opset", parse=int_at_least("opset", 7))
-        simplify: bool = option(True, "skip graph simplification")
-        fmt: str = option("onnx", "file format", choices=("onnx", "pt"), flag="format")
-        scale: float | None = option(None, "observation scale")
+        checkpoint: str = setting(help="run directory")
+        opset: int = setting(17, "ONNX opset", parse=int_at_least("opset", 7))
+        simplify: bool = setting(True, "skip graph simplification")
+        fmt: str = setting("onnx", "file format", choices=("onnx", "pt"), flag="format")
+        scale: float | None = setting(None, "observation scale")
 
     seen = []
     export = Command("export", "export the policy", ExportOptions, lambda o: seen.append(o) or f"exported {o.fmt}")

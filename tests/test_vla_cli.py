@@ -1,4 +1,4 @@
-"""`tarc-vla`: bad input ends in one line before anything heavy loads; train + eval end to end (tiny pi0)."""
+"""`tarc-vla`: bad input ends in one line before pi0, LIBERO or the trainer load; train + eval end to end (tiny pi0)."""
 
 from __future__ import annotations
 
@@ -41,13 +41,18 @@ def _run(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
         (["eval", "--checkpoint", "/no/such/checkpoint"], "checkpoint folder /no/such/checkpoint does not exist"),
     ],
 )
-def test_bad_input_is_one_line_and_fast(args, needle):
-    t0 = time.perf_counter()
-    proc = _run(args)
+def test_bad_input_is_one_line_before_anything_heavy_loads(args, needle):
+    # at exit the process prints which of pi0, LIBERO, robosuite and the trainer it had imported: none may be
+    # (the configs themselves are lerobot configs, so lerobot.configs does load)
+    heavy = ("lerobot.policies.pi0", "libero", "robosuite", "tarc_vla.training.trainer")
+    code = ("import atexit, sys\n"
+            f"atexit.register(lambda: print('heavy:', *[m for m in {heavy!r} if m in sys.modules]))\n"
+            f"from tarc_vla.cli import main\nsys.exit(main({args!r}))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and lines[0].startswith(f"tarc-vla {args[0]}: error:"), proc.stderr
-    assert time.perf_counter() - t0 < 20  # rejected before lerobot / pi0 / LIBERO load
+    assert proc.stdout.strip() == "heavy:", proc.stdout
 
 
 def test_eval_rejects_a_folder_that_is_not_a_checkpoint(tmp_path):
@@ -68,7 +73,7 @@ def test_default_base_offline_fails_with_one_clear_line(tmp_path):
 def test_flags_fill_the_nested_config():
     """Each train flag sets its field of the nested TrainConfig (policy, SAC, budget); the rest keep their defaults."""
     from tarc_vla.cli import _parser
-    from tarc_vla.settings import from_dict, values_of
+    from tarc_core.settings import from_dict, values_of
     from tarc_vla.training.config import TrainConfig
 
     args = _parser().parse_args(["train", "--task", "12", "--c", "5", "--budget", "0.1", "--dual-lr", "2",

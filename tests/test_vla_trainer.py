@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from tarc_core.smdp import decision_rewards, penalize
-from tarc_vla.settings import from_dict, to_dict
+from tarc_core.settings import from_dict, to_dict
 from tarc_vla.training.config import TrainConfig
 from tarc_vla.training.trainer import Trainer, semi_markov_transition
 

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from robots.common.flags import int_at_least, nonneg_float, option
+from tarc_core.settings import from_dict, int_at_least, nonneg_float, setting, to_dict
 
 __all__ = ["TrainConfig", "EvalOptions", "Command", "RobotSpec"]
 
@@ -43,13 +43,13 @@ class TrainConfig:
         raise NotImplementedError
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]):
         """The config from a dict (e.g. a run record); keys that are not fields are ignored."""
         names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+        return from_dict(cls, {k: v for k, v in d.items() if k in names})
 
     def record(self) -> dict[str, Any]:
         """What the run folder's ``RUN_CONFIG`` stores (the fields, the label and derived settings)."""
@@ -61,20 +61,20 @@ class EvalOptions:
     """The flags every robot's ``eval`` has; a robot subclasses it to add its own (and may redeclare a
     field to change its default)."""
 
-    checkpoint: str = option(help="run directory or its checkpoint.pt")
-    episodes: int = option(100, "evaluation episodes, one per parallel env (default: 100)",
-                           parse=int_at_least("episodes", 1))
-    cost: float = option(0.1, "c for the penalised reward, the same for every method (default: 0.1)",
-                         parse=nonneg_float("cost"))
-    seed: int | None = option(None, "evaluation set seed (default: the robot's fixed evaluation set)",
-                              parse=int_at_least("seed", 0))
-    stochastic: bool = option(False, "sample actions instead of the policy mode")
-    out: str | None = option(None, "directory for the results (default: <run>/eval)")
+    checkpoint: str = setting(help="run directory or its checkpoint.pt")
+    episodes: int = setting(100, "evaluation episodes, one per parallel env (default: 100)",
+                            parse=int_at_least("episodes", 1))
+    cost: float = setting(0.1, "c for the penalised reward, the same for every method (default: 0.1)",
+                          parse=nonneg_float("cost"))
+    seed: int | None = setting(None, "evaluation set seed (default: the robot's fixed evaluation set)",
+                               parse=int_at_least("seed", 0))
+    stochastic: bool = setting(False, "sample actions instead of the policy mode")
+    out: str | None = setting(None, "directory for the results (default: <run>/eval)")
 
 
 @dataclass(frozen=True)
 class Command:
-    """A robot subcommand: its options dataclass (fields -> flags, :mod:`robots.common.flags`) and
+    """A robot subcommand: its options dataclass (fields -> flags, :mod:`tarc_core.settings`) and
     ``run(options) -> str``, which does the work and returns the one-line summary to print. A
     ``ValueError`` / ``FileNotFoundError`` / ``FileExistsError`` it raises becomes a one-line CLI error."""
 

@@ -20,11 +20,11 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from robots.common.flags import int_at_least, nonneg_float, one_of, option, unit_budget
 from robots.common.spec import TrainConfig
 from robots.rccar.env import RCCarEnvConfig, RCCarVecEnv
 from robots.rccar.sim import DT
 from tarc_core.ppo import PPOConfig
+from tarc_core.settings import int_at_least, nonneg_float, one_of, setting, unit_budget
 from tarc_core.wrappers import TimeAdaptiveVecEnv
 
 __all__ = ["F_MAX", "RATES", "VARIANTS", "RUN_CONFIG", "RCCarTrainConfig", "make_env", "make_ppo_config"]
@@ -44,21 +44,21 @@ class RCCarTrainConfig(TrainConfig):
     RUN_CONFIG: ClassVar[str] = RUN_CONFIG
     RESUME_OVERRIDES: ClassVar[tuple[str, ...]] = ("steps", "compile")
 
-    variant: str = option("tarc", "tarc: time-adaptive (action + hold); fixed: PPO at --rate (default: tarc)",
-                          choices=VARIANTS)
-    max_hold: int = option(4, "TARC-i: largest hold i; the paper uses 4, 5, 10 (default: 4)",
-                           parse=int_at_least("max-hold", 1))
-    cost: float = option(0.1, "soft constraint: query cost c per decision (default: 0.1); with --budget the "
-                         "initial lambda", parse=nonneg_float("cost"), group="constraint")
-    budget: float | None = option(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "
-                                  "ascent (eq. 4)", parse=unit_budget, group="constraint")
-    rate: float = option(30.0, "fixed variant: 30, 10 or 7.5 Hz (default: 30)", parse=one_of("rate", RATES, "Hz"))
-    seed: int = option(0, "training seed (default: 0)", parse=int_at_least("seed", 0))
-    steps: int = option(75_000_000, "env steps at 30 Hz (default: the paper's 75000000)",
-                        parse=int_at_least("steps", 1))
-    num_envs: int = option(2048, "parallel cars (default: 2048)", parse=int_at_least("envs", 1), flag="envs")
-    compile: bool = option(True, "skip torch.compile of the simulator step (compiled: much faster for "
-                           "thousands of cars)")
+    variant: str = setting("tarc", "tarc: time-adaptive (action + hold); fixed: PPO at --rate (default: tarc)",
+                           choices=VARIANTS)
+    max_hold: int = setting(4, "TARC-i: largest hold i; the paper uses 4, 5, 10 (default: 4)",
+                            parse=int_at_least("max-hold", 1))
+    cost: float = setting(0.1, "soft constraint: query cost c per decision (default: 0.1); with --budget the "
+                          "initial lambda", parse=nonneg_float("cost"), group="constraint")
+    budget: float | None = setting(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "
+                                   "ascent (eq. 4)", parse=unit_budget, group="constraint")
+    rate: float = setting(30.0, "fixed variant: 30, 10 or 7.5 Hz (default: 30)", parse=one_of("rate", RATES, "Hz"))
+    seed: int = setting(0, "training seed (default: 0)", parse=int_at_least("seed", 0))
+    steps: int = setting(75_000_000, "env steps at 30 Hz (default: the paper's 75000000)",
+                         parse=int_at_least("steps", 1))
+    num_envs: int = setting(2048, "parallel cars (default: 2048)", parse=int_at_least("envs", 1), flag="envs")
+    compile: bool = setting(True, "skip torch.compile of the simulator step (compiled: much faster for "
+                            "thousands of cars)")
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:

@@ -26,7 +26,6 @@ from typing import Any
 
 import torch
 
-from robots.common.flags import option
 from robots.common.rollout import first_episodes
 from robots.common.run import open_run, run_dir_of
 from robots.common.spec import EvalOptions
@@ -34,6 +33,7 @@ from robots.rccar import task
 from robots.rccar.config import F_MAX, RCCarTrainConfig, make_env
 from tarc_core import metrics
 from tarc_core.ppo import load_policy
+from tarc_core.settings import setting
 from tarc_core.smdp import discounted_query_ratio
 
 __all__ = ["EVAL_SEED", "RCCarEvalOptions", "evaluate", "plot_episode", "run_eval"]
@@ -157,10 +157,10 @@ def plot_episode(result: dict[str, Any], path: str | Path) -> Path:
 class RCCarEvalOptions(EvalOptions):
     """``tarc rccar eval`` flags: the common ones plus the start set, the nominal car and the plot."""
 
-    starts: str = option("eval", "eval: nominal pose +- noise (default); nominal: exactly the nominal pose; "
-                         "train: the training starts", choices=("eval", "nominal", "train"))
-    nominal_car: bool = option(False, "no domain randomisation (the nominal car)")
-    no_plot: bool = option(False, "do not draw episode.png")
+    starts: str = setting("eval", "eval: nominal pose +- noise (default); nominal: exactly the nominal pose; "
+                          "train: the training starts", choices=("eval", "nominal", "train"))
+    nominal_car: bool = setting(False, "no domain randomisation (the nominal car)")
+    no_plot: bool = setting(False, "do not draw episode.png")
 
 
 def run_eval(opts: RCCarEvalOptions) -> str:

@@ -7,6 +7,12 @@ Batch semantics follow Brax's PPO, with decisions in place of env steps: one tra
 recomputed in every minibatch with the current critic, here with the semi-Markov GAE
 (:func:`tarc_core.smdp.gae`: per-transition discount gamma^k, appendix A), and normalised per
 minibatch. Unlike Brax, a timeout bootstraps from V(final observation) instead of being masked out.
+
+V(s_{n+1}) comes from the same critic pass as V(s_n), as in Brax: inside a sequence the next
+decision's observation is the next row's (``next_critic_obs[n] == critic_obs[n + 1]`` wherever
+decision n did not end its episode, an invariant of :class:`~tarc_core.ppo.storage.RolloutStorage`),
+so one pass over the U + 1 observations plus the few pre-reset final observations replaces a second
+pass over all U next observations.
 """
 
 from __future__ import annotations
@@ -103,18 +109,31 @@ class PPOConfig:
         return cls(**d)
 
 
+def _state_and_next_values(policy, mb: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+    """V(s_n) (with gradient) and V(s_{n+1}) (detached) of ``[U, B]`` sequences, from one critic pass over
+    ``critic_obs`` and the last ``next_critic_obs`` plus one over the final observations of ended episodes."""
+    obs, nxt = mb["critic_obs"], mb["next_critic_obs"]
+    both = policy.value(torch.cat((obs, nxt[-1:]), dim=0))  # [U + 1, B]
+    values = both[:-1]
+    with torch.no_grad():
+        next_values = both[1:].detach().clone()
+        done = mb["terminated"] | mb["truncated"]
+        if bool(done.any()):
+            next_values[done] = policy.value(nxt[done])
+    return values, next_values
+
+
 def compute_ppo_loss(policy, mb: dict[str, Tensor], cfg: PPOConfig) -> tuple[Tensor, dict[str, Tensor]]:
     """Clipped-surrogate PPO loss of one minibatch of decision sequences (time-major ``[U, B, ...]``).
 
     ``mb`` holds ``obs``, ``critic_obs``, ``next_critic_obs`` (V(s_{n+1})'s input, the pre-reset final
-    observation where an episode ended), the stored raw action ``u`` and duration index ``idx``, the
+    observation where an episode ended; elsewhere the next row of ``critic_obs``), the stored raw action ``u`` and duration index ``idx``, the
     behaviour ``logp``, the penalised per-decision reward ``reward`` (eq. 3), the executed holds
     ``steps`` and the ``terminated`` / ``truncated`` flags. ``policy`` is a
     :class:`tarc_core.modules.ActorCritic`. Returns the scalar loss and detached diagnostics.
     """
-    values = policy.value(mb["critic_obs"])
+    values, next_values = _state_and_next_values(policy, mb)
     with torch.no_grad():
-        next_values = policy.value(mb["next_critic_obs"])
         adv, ret = gae(mb["reward"], values.detach(), next_values, mb["steps"], mb["terminated"], mb["truncated"],
                        cfg.gamma, cfg.gae_lambda)
         if cfg.normalize_advantage:

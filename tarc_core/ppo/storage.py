@@ -3,7 +3,9 @@
 The runner adds one row per decision (every env at once, ``[N, ...]``); after ``unroll_length``
 decisions it closes the sequence. The batch is ``[U, S, ...]`` with ``U = unroll_length`` and
 ``S = N * unrolls`` sequences; a minibatch is a random subset of whole sequences (Brax's
-semantics), so the semi-Markov GAE runs along each sequence. Finished episodes' statistics are
+semantics), so the semi-Markov GAE runs along each sequence. Within a sequence, ``next_critic_obs[n]``
+is ``critic_obs[n + 1]`` unless decision n ended its episode (then the pre-reset final observation);
+the loss relies on it to evaluate the critic once per observation. Finished episodes' statistics are
 kept next to the decisions for logging.
 """
 

@@ -10,14 +10,14 @@ QF = 20 baseline). Every noise seed plays the same episodes (official init state
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from tarc_core.settings import check_positive_int, flag_of, setting
 from tarc_vla.env.libero_env import validate_task
-from tarc_vla.settings import check_positive_int, flag_of
 
 __all__ = ["BASE_NOISES", "BaseEvalConfig", "evaluate_base", "evaluate_base_seeds", "run_base_eval"]
 
@@ -35,16 +35,14 @@ def _pi0_chunk_size() -> int:
 class BaseEvalConfig:
     """Rollouts of the unsteered base (see the module doc)."""
 
-    suite: str = field(default="libero_90", metadata={"help": "LIBERO suite"})
-    task: int = field(default=57, metadata={"help": "task id within the suite"})
-    episodes: int = field(default=10, metadata={"help": "episodes per seed, from official init states 0..N-1"})
-    length: int = field(default=20, metadata={"help": "actions executed per pi0 chunk (20 = DSRL's QF)"})
-    seeds: list[int] = field(default_factory=lambda: [0, 1, 2], metadata={
-        "help": "noise seeds (comma list); the seed is the unit of the CI"})
-    noise: str = field(default="iid", metadata={
-        "choices": tuple(BASE_NOISES),
-        "help": "pi0's latent noise: i.i.d. N(0,1) per query, or all zeros (where an untrained steering actor starts)"})
-    envs: int = field(default=1, metadata={"help": "parallel envs (one pi0 pass serves all)"})
+    suite: str = setting("libero_90", "LIBERO suite")
+    task: int = setting(57, "task id within the suite")
+    episodes: int = setting(10, "episodes per seed, from official init states 0..N-1")
+    length: int = setting(20, "actions executed per pi0 chunk (20 = DSRL's QF)")
+    seeds: list[int] = setting([0, 1, 2], "noise seeds (comma list); the seed is the unit of the CI")
+    noise: str = setting("iid", "pi0's latent noise: i.i.d. N(0,1) per query, or all zeros (where an untrained "
+                         "steering actor starts)", choices=tuple(BASE_NOISES))
+    envs: int = setting(1, "parallel envs (one pi0 pass serves all)")
     first_init_state: int = 0
 
     def __post_init__(self) -> None:

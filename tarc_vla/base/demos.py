@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tarc_core.settings import add_flags, comma_ints, from_args, int_at_least, setting
 from tarc_vla.base.expert import ExpertConfig, PickPlaceExpert, PickPlaceSpec, StateReader, pick_place_spec
 from tarc_vla.env.libero_env import validate_task
 
@@ -344,15 +345,18 @@ class RenderedReplay:
 class DemosConfig:
     """Options of ``tarc-vla demos`` (defaults: the paper's task, libero_90 task 57)."""
 
-    out: Path
-    suite: str = "libero_90"
-    tasks: tuple[int, ...] = (57,)
-    episodes: int = 50  # rollouts from official init states 0..N-1 (per task)
-    random_starts: int = 0  # additional rollouts from randomised starts (per task)
-    seed: int = 0  # seeds the randomised starts
+    out: Path = setting(help="new folder for the dataset (must not exist)")
+    tasks: tuple[int, ...] = setting((57,), "task id(s) in the suite, e.g. 57 or 56,57 (default 57)", flag="task",
+                                     parse=comma_ints("task ids", "57 or 56,57"))
+    suite: str = setting("libero_90", "LIBERO suite (default libero_90)")
+    episodes: int = setting(50, "rollouts from official init states 0..N-1 per task (default 50)",
+                            parse=int_at_least("episodes", 0))
+    random_starts: int = setting(0, "extra rollouts from randomised starts per task (default 0)",
+                                 parse=int_at_least("random-starts", 0))
+    seed: int = setting(0, "seed of the randomised starts (default 0)")
     resolution: int = 256
-    use_videos: bool = True  # cameras as MP4 (lerobot default) or PNG frames
-    repo_id: str = "local/tarc_libero_demos"
+    repo_id: str = setting("local/tarc_libero_demos", "dataset repo id stored in the metadata")
+    images: bool = setting(False, "store camera frames as PNG images instead of MP4 video")
     max_steps: int | None = None  # None: the suite's cap (400 on libero_90)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     random: RandomStartConfig = field(default_factory=RandomStartConfig)
@@ -419,8 +423,8 @@ def _record(per_task, cfg: DemosConfig, out: Path, summaries: list[dict], progre
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    dataset = LeRobotDataset.create(cfg.repo_id, fps=20, features=dataset_features(cfg.resolution, cfg.use_videos),
-                                    root=out, robot_type="panda", use_videos=cfg.use_videos)
+    dataset = LeRobotDataset.create(cfg.repo_id, fps=20, features=dataset_features(cfg.resolution, not cfg.images),
+                                    root=out, robot_type="panda", use_videos=not cfg.images)
     starts, meta = [], []
     n_kept = sum(r.success for _, rollouts in per_task for r in rollouts)
     bar = tqdm(total=n_kept, desc="record (rendered replay)", disable=not progress, unit="ep")
@@ -521,26 +525,6 @@ def format_summary(summary: dict) -> str:
 # ------------------------------------------------------------------------------------------------
 # CLI
 # ------------------------------------------------------------------------------------------------
-def _task_list(text: str) -> tuple[int, ...]:
-    try:
-        ids = tuple(int(t) for t in text.split(",") if t.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a task id or a comma-separated list of ids (e.g. 57 or 56,57)") from None
-    if not ids:
-        raise argparse.ArgumentTypeError("give at least one task id")
-    return ids
-
-
-def _non_negative(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {value}")
-    return value
-
-
 def add_demos_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``demos`` on a ``tarc-vla`` subparsers object."""
     p = subparsers.add_parser(
@@ -548,14 +532,7 @@ def add_demos_parser(subparsers) -> argparse.ArgumentParser:
         description="Roll out a scripted privileged-state expert without rendering (official init states "
                     "and randomised starts), keep the successes, replay them in lerobot's rendered LIBERO "
                     "env and record both cameras, the 8-D state, actions and task string as a LeRobotDataset.")
-    p.add_argument("--task", type=_task_list, default=(57,), help="task id(s) in the suite, e.g. 57 or 56,57 (default 57)")
-    p.add_argument("--suite", default="libero_90", help="LIBERO suite (default libero_90)")
-    p.add_argument("--episodes", type=_non_negative, default=50, help="rollouts from official init states 0..N-1 per task (default 50)")
-    p.add_argument("--random-starts", type=_non_negative, default=0, help="extra rollouts from randomised starts per task (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the randomised starts (default 0)")
-    p.add_argument("--out", required=True, help="new folder for the dataset (must not exist)")
-    p.add_argument("--repo-id", default="local/tarc_libero_demos", help="dataset repo id stored in the metadata")
-    p.add_argument("--images", action="store_true", help="store camera frames as PNG images instead of MP4 video")
+    add_flags(p, DemosConfig)
     p.add_argument("--rollouts-only", action="store_true",
                    help="only measure the expert (no rendering, no dataset): writes OUT/demos_summary.json")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -568,10 +545,8 @@ def run_demos(args: argparse.Namespace) -> int:
     The summary is printed and written to ``OUT/demos_summary.json``."""
     if args.episodes + args.random_starts == 0:
         raise SystemExit("tarc-vla demos: error: --episodes and --random-starts are both 0: nothing to roll out")
-    cfg = DemosConfig(out=Path(args.out), suite=args.suite, tasks=tuple(args.task), episodes=args.episodes,
-                      random_starts=args.random_starts, seed=args.seed, use_videos=not args.images,
-                      repo_id=args.repo_id)
     try:
+        cfg = from_args(DemosConfig, args)
         summary = generate_demos(cfg, progress=not args.no_progress, record=not args.rollouts_only)
     except (ValueError, FileExistsError, RuntimeError) as exc:
         raise SystemExit(f"tarc-vla demos: error: {exc}") from None

@@ -33,14 +33,14 @@ import json
 import math
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from tarc_core.settings import check_positive_int, flag_of, resume_config, save_config, setting
 from tarc_vla.backbone.tiny import LIBERO_ACTION_DIM, LIBERO_IMAGE_KEYS, LIBERO_STATE_DIM, TinyDims
-from tarc_vla.settings import check_positive_int, flag_of, resume_config, save_config
 
 #: Model sizes. "small" is the pretraining default: 1.14M parameters, 96x96 images in 16x16 patches
 #: (36 tokens per camera), VLM 128 x 4 layers, expert 64 x 4, SigLIP 96 x 2. "tiny" is the random
@@ -61,22 +61,20 @@ SAMPLER_STATE = "sampler_state.json"
 class PretrainConfig:
     """Settings of ``tarc-vla pretrain`` (pi0's optimiser presets, learning rate for training from scratch)."""
 
-    dataset: str = field(metadata={"help": "LeRobotDataset folder (e.g. from `tarc-vla demos --out DIR`)"})
-    out: str = field(default="outputs/pi0_small", metadata={
-        "help": "output lerobot checkpoint folder (pretrained_model/, training_state/, tensorboard/)"})
-    size: str = field(default="small", metadata={
-        "help": "model size: small (the CPU base) or tiny (the random test model's size)"})
-    steps: int = field(default=3000, metadata={"help": "optimiser steps"})
-    batch_size: int = field(default=16, metadata={"help": "frames per optimiser step"})
-    lr: float = field(default=3e-4, metadata={
-        "help": "peak learning rate (cosine decay, pi0's AdamW preset otherwise)"})  # pi0's 2.5e-5 fine-tunes a pretrained VLM
-    decay_lr: float = field(default=3e-5, metadata={"help": "learning rate at the end of the cosine decay"})
-    warmup_steps: int = field(default=100, metadata={"help": "steps of linear learning-rate warm-up"})
-    save_every: int = field(default=500, metadata={"help": "steps between checkpoints"})
-    keep_snapshots: bool = field(default=False, metadata={
-        "help": "also keep each checkpoint's model in OUT/snapshots/<step>/ (each loadable with --base) to pick a base by success"})
+    dataset: str = setting(help="LeRobotDataset folder (e.g. from `tarc-vla demos --out DIR`)")
+    out: str = setting("outputs/pi0_small",
+                       "output lerobot checkpoint folder (pretrained_model/, training_state/, tensorboard/)")
+    size: str = setting("small", "model size: small (the CPU base) or tiny (the random test model's size)")
+    steps: int = setting(3000, "optimiser steps")
+    batch_size: int = setting(16, "frames per optimiser step")
+    lr: float = setting(3e-4, "peak learning rate (cosine decay, pi0's AdamW preset otherwise)")  # pi0's 2.5e-5 fine-tunes a pretrained VLM
+    decay_lr: float = setting(3e-5, "learning rate at the end of the cosine decay")
+    warmup_steps: int = setting(100, "steps of linear learning-rate warm-up")
+    save_every: int = setting(500, "steps between checkpoints")
+    keep_snapshots: bool = setting(False, "also keep each checkpoint's model in OUT/snapshots/<step>/ (each loadable "
+                                   "with --base) to pick a base by success")
     log_every: int = 10  # steps between TensorBoard points
-    seed: int = field(default=0, metadata={"help": "seed of the model init, the batches and the noise"})
+    seed: int = setting(0, "seed of the model init, the batches and the noise")
     repo_id: str | None = None  # stored dataset repo id (default: read from the folder's name)
 
     def __post_init__(self):

@@ -21,8 +21,8 @@ from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTr
 from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
+from tarc_core.settings import flag_of, setting
 from tarc_vla import DEFAULT_BASE
-from tarc_vla.settings import flag_of
 
 __all__ = ["TarcConfig", "NOISE_SHAPES", "ENCODERS", "DTYPES", "resolve_device"]
 
@@ -79,30 +79,25 @@ class TarcConfig(PreTrainedConfig):
         actor_hidden: actor MLP (3 x 128); critic_hidden, num_q: Q ensemble (10 x 3 x 128, LayerNorm).
     """
 
-    base: str = field(default=DEFAULT_BASE, metadata={
-        "help": "frozen pi0: Hub id, local lerobot checkpoint folder, or 'tiny' (random small pi0, offline smoke runs only)"})
-    base_dtype: str = field(default="float32", metadata={
-        "flag": "--dtype", "choices": DTYPES, "help": "dtype of the frozen pi0"})
-    device: str | None = field(default="auto", metadata={
-        "help": "torch device: auto (cuda if available), cpu, cuda, cuda:1 ..."})
+    base: str = setting(DEFAULT_BASE, "frozen pi0: Hub id, local lerobot checkpoint folder, or 'tiny' (random small "
+                        "pi0, offline smoke runs only)")
+    base_dtype: str = setting("float32", "dtype of the frozen pi0", flag="dtype", choices=DTYPES)
+    device: str | None = setting("auto", "torch device: auto (cuda if available), cpu, cuda, cuda:1 ...")
     chunk_size: int = 50
     noise_dim: int = 32
     env_action_dim: int = 7
 
-    noise_shape: str = field(default="tiled", metadata={
-        "flag": "--noise", "choices": NOISE_SHAPES,
-        "help": "steering noise: one 32-D vector tiled over the chunk, or full 50x32"})
+    noise_shape: str = setting("tiled", "steering noise: one 32-D vector tiled over the chunk, or full 50x32",
+                               flag="noise", choices=NOISE_SHAPES)
     action_magnitude: float = 1.0
 
-    l_min: int = field(default=5, metadata={"help": "shortest chunk length L"})
-    l_max: int = field(default=50, metadata={"help": "longest chunk length L (<= pi0's chunk size)"})
-    fixed_length: int | None = field(default=None, metadata={
-        "flag": "--qf", "metavar": "N",
-        "help": "fixed query frequency: execute N actions, re-query (no chunk-length head)"})
+    l_min: int = setting(5, "shortest chunk length L")
+    l_max: int = setting(50, "longest chunk length L (<= pi0's chunk size)")
+    fixed_length: int | None = setting(None, "fixed query frequency: execute N actions, re-query (no chunk-length "
+                                       "head)", flag="qf", metavar="N")
 
-    encoder: str = field(default="cnn", metadata={
-        "choices": ENCODERS,
-        "help": "steering observation: 64x64 agentview CNN, or pi0's prefix features"})
+    encoder: str = setting("cnn", "steering observation: 64x64 agentview CNN, or pi0's prefix features",
+                           choices=ENCODERS)
     image_key: str = f"{OBS_IMAGES}.image"
     state_key: str = OBS_STATE
     image_size: int = 64

@@ -30,7 +30,7 @@ import torch
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR, TRAINING_STATE_DIR
 from safetensors.torch import load_file, save_file
 
-__all__ = ["TRAINER_STATE", "save_checkpoint", "load_checkpoint", "checkpoint_dir", "latest_checkpoint",
+__all__ = ["TRAINER_STATE", "save_checkpoint", "load_checkpoint", "checkpoint_dir", "latest_checkpoint", "resume_checkpoint",
            "resolve_pretrained"]
 
 TRAINER_STATE = "trainer_state.json"
@@ -54,6 +54,14 @@ def latest_checkpoint(out: Path) -> Path | None:
     if last.is_dir() and _complete(last):
         return last.resolve()
     return None
+
+
+def resume_checkpoint(out: Path) -> Path:
+    """The checkpoint a ``--resume`` of run folder ``out`` continues from (one-line error if none)."""
+    ckpt = latest_checkpoint(out)
+    if ckpt is None:
+        raise ValueError(f"--resume: no checkpoint in {Path(out) / CHECKPOINTS_DIR} (train without --resume first)")
+    return ckpt
 
 
 def save_checkpoint(ckpt: Path, *, env_steps: int, policy, processors, train_config: dict, sac, replay,

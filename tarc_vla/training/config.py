@@ -5,7 +5,7 @@
 lerobot's training pipeline config holds its policy config. Every setting is declared once, here or
 in those classes, with its default and help; ``tarc-vla train`` builds its flags from them and each
 class validates itself in ``__post_init__``. A run writes the whole nested configuration as
-``train_config.json`` (:func:`tarc_vla.settings.to_dict`).
+``train_config.json`` (:func:`tarc_core.settings.to_dict`).
 
 Modes, all on one code path (they only change L's source and c):
 
@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tarc_core.sac import SACConfig
+from tarc_core.settings import check_positive_int, flag_of, setting
 from tarc_vla.env.libero_env import validate_task
 from tarc_vla.policy.configuration_tarc import TarcConfig
-from tarc_vla.settings import check_positive_int, flag_of
 
 __all__ = ["BudgetConfig", "TrainConfig", "PAPER_COST", "DSRL_QF"]
 
@@ -37,12 +37,11 @@ DSRL_QF = 20  # DSRL's fixed query frequency
 class BudgetConfig:
     """The price of a pi0 query: a fixed cost c (eq. 3), or a hard budget K with c = lambda (eq. 4)."""
 
-    cost: float | None = field(default=None, metadata={
-        "flag": "--c", "help": "query cost c per pi0 call (eq. 3); default 20, 0 with --dsrl; initial lambda with --budget"})
-    k: float | None = field(default=None, metadata={
-        "flag": "--budget", "metavar": "K",
-        "help": "hard budget K in (0,1]: discounted fraction of steps with a query; c follows by dual ascent (eq. 4)"})
-    dual_lr: float = field(default=5.0, metadata={"help": "dual-ascent step size (with --budget)"})
+    cost: float | None = setting(None, "query cost c per pi0 call (eq. 3); default 20, 0 with --dsrl; initial lambda "
+                                 "with --budget", flag="c")
+    k: float | None = setting(None, "hard budget K in (0,1]: discounted fraction of steps with a query; c follows by "
+                              "dual ascent (eq. 4)", flag="budget", metavar="K")
+    dual_lr: float = setting(5.0, "dual-ascent step size (with --budget)")
     dual_window: int = 256  # decisions in the query-ratio estimate
     dual_max: float = 1000.0  # projection interval [0, dual_max] for lambda
 
@@ -63,21 +62,17 @@ class TrainConfig:
     """A TARC run. Defaults = the paper's LIBERO experiment (libero_90 task 57, c = 20, L in [5, 50])
     with DSRL's SAC settings."""
 
-    suite: str = field(default="libero_90", metadata={
-        "help": "LIBERO suite (libero_90, libero_10, libero_spatial, libero_object, libero_goal)"})
-    task: int = field(default=57, metadata={
-        "help": "task id within the suite (57 = LIVING_ROOM_SCENE3 cream cheese -> tray)"})
-    dsrl: bool = field(default=False, metadata={
-        "help": "plain DSRL: fixed L (--qf, default 20) and DSRL's reward -1 per query"})
-    steps: int = field(default=100_000, metadata={"help": "env steps of training"})
-    eval_every: int = field(default=10_000, metadata={"help": "env steps between checkpoints; each is evaluated"})
-    eval_episodes: int = field(default=10, metadata={"help": "episodes per checkpoint evaluation"})
-    envs: int = field(default=1, metadata={
-        "help": "parallel LIBERO envs; one pi0 pass serves all of them per decision round"})
-    eval_envs: int | None = field(default=None, metadata={
-        "help": "separate envs for evaluation (default: evaluate on the training envs)"})
-    seed: int = field(default=0, metadata={"help": "seed of everything random in the run"})
-    out: str = field(default="outputs/tarc", metadata={"help": "run folder (checkpoints/, tensorboard/)"})
+    suite: str = setting("libero_90",
+                         "LIBERO suite (libero_90, libero_10, libero_spatial, libero_object, libero_goal)")
+    task: int = setting(57, "task id within the suite (57 = LIVING_ROOM_SCENE3 cream cheese -> tray)")
+    dsrl: bool = setting(False, "plain DSRL: fixed L (--qf, default 20) and DSRL's reward -1 per query")
+    steps: int = setting(100_000, "env steps of training")
+    eval_every: int = setting(10_000, "env steps between checkpoints; each is evaluated")
+    eval_episodes: int = setting(10, "episodes per checkpoint evaluation")
+    envs: int = setting(1, "parallel LIBERO envs; one pi0 pass serves all of them per decision round")
+    eval_envs: int | None = setting(None, "separate envs for evaluation (default: evaluate on the training envs)")
+    seed: int = setting(0, "seed of everything random in the run")
+    out: str = setting("outputs/tarc", "run folder (checkpoints/, tensorboard/)")
     policy: TarcConfig = field(default_factory=TarcConfig)
     sac: SACConfig = field(default_factory=SACConfig)
     budget: BudgetConfig = field(default_factory=BudgetConfig)

@@ -47,7 +47,7 @@ from tarc_core.sac import SAC
 from tarc_core.smdp import decision_query_ratio, decision_rewards, penalize
 from tarc_vla.policy.modeling_tarc import TarcPolicy, augment_images, steering_obs_spec, steering_observation
 from tarc_vla.policy.processor_tarc import make_tarc_pre_post_processors
-from tarc_vla.settings import resume_config, to_dict
+from tarc_core.settings import resume_config, to_dict
 from tarc_vla.training import checkpoint as ckpt_io
 from tarc_vla.training.config import TrainConfig
 from tarc_vla.training.evaluation import evaluate
@@ -92,9 +92,7 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, resume: bool = False, env=None, eval_env=None, backbone=None):
         self.out = Path(cfg.out).expanduser()
-        self.resume_from = ckpt_io.latest_checkpoint(self.out) if resume else None
-        if resume and self.resume_from is None:
-            raise ValueError(f"--resume: no checkpoint in {self.out / 'checkpoints'} (train without --resume first)")
+        self.resume_from = ckpt_io.resume_checkpoint(self.out) if resume else None
         if self.resume_from is not None:
             cfg = resume_config(TrainConfig, self.resume_from / "pretrained_model" / ckpt_io.TRAIN_CONFIG,
                                 cfg.steps, out=cfg.out)
