@@ -1,17 +1,27 @@
 """The paper's RC-car simulation study, reproduced on the CPU (paper section 5, appendix C).
 
-    python -m benchmarks.rccar_study run --steps 3000000 --envs 256 --workers 2   # resumable
-    python -m benchmarks.rccar_study aggregate                                    # table + plots
+    python -m benchmarks.rccar_study run --study paper --workers 2    # 75M env steps x 2048 cars per run, resumable
+    python -m benchmarks.rccar_study aggregate --study paper          # table + plots
+    python -m benchmarks.rccar_study run --steps 2000000 --envs 256   # the small CPU study (``--study cpu``)
+
+Two studies share the code and differ in budget and files: ``cpu`` (the first, small study: 2M env
+steps with 256 cars, ``rccar_runs/``, ``rccar_study.md``, ...) and ``paper`` (the paper's 75M env
+steps with 2048 cars, ``rccar_paper_runs/``, ``rccar_paper_study.md``, ...). The paper study adds
+TARC-3 and TARC-9: the authors' TARC-i floors a duration in [1, i] x dt, so it holds at most i - 1
+steps, and our TARC-(i - 1) has their effective range (TARC-4 serves as their TARC-5).
 
 ``run`` trains and evaluates every run of the plan, two at a time (one torch thread each); each run
 writes its own small JSON into ``benchmarks/results/rccar_runs/`` when it completes, and runs whose
 JSON exists (with at least ``--steps``) are skipped, so the command resumes (a run interrupted
 mid-training resumes from its checkpoint in the work directory) and a larger ``--steps`` extends
-a finished study. The plan (started in the order seeds 0-2, 2., 3., seeds 3-4):
+a finished study. The plan (started in the order: seed 0 of 1., then 2. and 3. for seed 0, then the
+other seeds of 1. and 2.):
 
-1. the main comparison: PPO-30Hz, PPO-10Hz, PPO-7.5Hz, TARC-4, TARC-5, TARC-10 (c = 0.1), seeds 0-4;
-2. the hard constraint (paper figure 3 on this platform): TARC-5 with budget K in {0.3, 0.4, 0.6, 0.7};
-3. the soft-constraint sensitivity (appendix C): TARC-4 with c in {0.01, 0.03, 0.3, 1.0}
+1. the main comparison: PPO-30Hz, PPO-10Hz, PPO-7.5Hz, TARC-4, TARC-5, TARC-10 (c = 0.1; paper study:
+   and TARC-3, TARC-9), seeds 0-4;
+2. the hard constraint (paper figure 3 on this platform): TARC-5 with budget K in {0.3, 0.4, 0.6, 0.7}
+   (seed 0; paper study: seeds 0-4);
+3. the soft-constraint sensitivity (appendix C): TARC-4 with c in {0.01, 0.03, 0.3, 1.0}, seed 0
    (c = 0.1 is the main comparison's TARC-4).
 
 ``aggregate`` builds the table (per-method mean and bootstrap CI over seeds; TARC-i vs its matched
@@ -33,7 +43,6 @@ from typing import Any
 from benchmarks.study import compare, dispatch, fmt, run_plan, seed_summary, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
-RUNS = RESULTS / "rccar_runs"
 DEFAULT_WORK = "~/.cache/tarc/rccar_study"
 PAPER_STEPS = 75_000_000
 PAPER_ENVS = 2048
@@ -41,13 +50,18 @@ SEEDS = (0, 1, 2, 3, 4)
 MAIN = (("PPO-30Hz", dict(variant="fixed", rate=30.0)), ("PPO-10Hz", dict(variant="fixed", rate=10.0)),
         ("PPO-7.5Hz", dict(variant="fixed", rate=7.5)), ("TARC-4", dict(variant="tarc", max_hold=4)),
         ("TARC-5", dict(variant="tarc", max_hold=5)), ("TARC-10", dict(variant="tarc", max_hold=10)))
+AUTHORS_RANGE = (("TARC-3", dict(variant="tarc", max_hold=3)), ("TARC-9", dict(variant="tarc", max_hold=9)))
+"""Our TARC-(i - 1) = the authors' TARC-i (their floored duration never reaches i)."""
+AUTHORS_EQUIV = {"TARC-3": "TARC-4", "TARC-4": "TARC-5", "TARC-9": "TARC-10"}
 BUDGETS = (0.3, 0.4, 0.6, 0.7)
 BUDGET_HOLD = 5
 COSTS = (0.01, 0.03, 0.3, 1.0)
 COST_HOLD = 4
-MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz"}
+MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
+           "TARC-9": "PPO-7.5Hz"}
 """Matched fixed rates: the paper pairs TARC-4 with 10 Hz and TARC-5 with 7.5 Hz (appendix C); TARC-10
-(paper: ~4 Hz) has no slower baseline, so it is compared with the slowest one, 7.5 Hz."""
+(paper: ~4 Hz) has no slower baseline, so it is compared with the slowest one, 7.5 Hz; TARC-3 and TARC-9 (the
+authors' TARC-4 and TARC-10 ranges) like the runs they stand for."""
 PAPER_FREQ = {"TARC-4": 10.0, "TARC-5": 7.5, "TARC-10": 4.0}
 PAPER_TRAVEL_REDUCTION = 0.21
 TRAIN_SET_SEED = 777
@@ -55,6 +69,33 @@ EVAL_SETS = {"eval": "evaluation starts (nominal pose +- 0.1 m, +- 0.1 pi, rando
              "eval_train_starts": "training-start distribution (x in [1, 3], y in [-2.3, 1.5], any heading)"}
 METRICS = ("penalized_reward", "unpenalized_reward", "control_frequency_hz", "queries_per_episode",
            "throttle_travel", "parked_fraction", "discounted_query_ratio")
+
+
+@dataclass(frozen=True)
+class Study:
+    """One study: its default budget, the parts of its plan, and where its runs and outputs live."""
+
+    name: str
+    prefix: str                     # file prefix in benchmarks/results: <prefix>_runs/, <prefix>_study.md, ...
+    steps: int                      # default env steps per run
+    envs: int                       # default parallel cars
+    budget_seeds: tuple[int, ...]   # seeds of the hard-constraint sweep
+    methods: tuple                  # the main comparison's (method, config) pairs
+    work_subdir: str = ""           # its checkpoints' folder below --work
+
+    @property
+    def runs(self) -> Path:
+        return RESULTS / f"{self.prefix}_runs"
+
+    def out(self, suffix: str) -> Path:
+        """An aggregate output: ``study.md``, ``summary.json``, ``learning_curves.png``, ``budget.png``."""
+        return RESULTS / f"{self.prefix}_{suffix}"
+
+
+STUDIES = {
+    "cpu": Study("cpu", "rccar", 3_000_000, 256, (0,), MAIN),
+    "paper": Study("paper", "rccar_paper", PAPER_STEPS, PAPER_ENVS, SEEDS, MAIN + AUTHORS_RANGE, "paper"),
+}
 
 
 @dataclass(frozen=True)
@@ -66,29 +107,34 @@ class Run:
     cfg: dict[str, Any]
 
 
-def plan() -> list[Run]:
-    """All runs, in the order they are started: seeds 0-2 of the main comparison, the budget and
-    cost studies, then seeds 3-4 (so a study cut short still has every part)."""
-    main = [Run(f"{m}_s{s}", m, "main", s, {**kw, "seed": s}) for s in SEEDS for m, kw in MAIN]
-    budget = [Run(f"TARC-{BUDGET_HOLD}_K{k:g}_s0", f"TARC-{BUDGET_HOLD} K={k:g}", "budget", 0,
-                  dict(variant="tarc", max_hold=BUDGET_HOLD, budget=k, seed=0)) for k in BUDGETS]
+def plan(study: Study) -> list[Run]:
+    """All runs, in the order they are started. The small study: seeds 0-2 of the main comparison, the
+    budget and cost studies, then seeds 3-4. The paper study, whose runs are long: seed 0 of every
+    method, the budget and cost sweeps at seed 0, then seed by seed the rest (a study cut short still
+    has every part)."""
+    main = [Run(f"{m}_s{s}", m, "main", s, {**kw, "seed": s}) for s in SEEDS for m, kw in study.methods]
+    budget = [Run(f"TARC-{BUDGET_HOLD}_K{k:g}_s{s}", f"TARC-{BUDGET_HOLD} K={k:g}", "budget", s,
+                  dict(variant="tarc", max_hold=BUDGET_HOLD, budget=k, seed=s)) for s in study.budget_seeds
+              for k in BUDGETS]
     cost = [Run(f"TARC-{COST_HOLD}_c{c:g}_s0", f"TARC-{COST_HOLD} c={c:g}", "cost", 0,
                 dict(variant="tarc", max_hold=COST_HOLD, cost=c, seed=0)) for c in COSTS]
-    first = 3 * len(MAIN)
-    return main[:first] + budget + cost + main[first:]
+    first = (1 if study.name == "paper" else 3) * len(study.methods)
+    seed0 = [r for r in budget if r.seed == 0]
+    return main[:first] + seed0 + cost + main[first:] + [r for r in budget if r.seed != 0]
 
 
-def _done(run: Run, steps: int) -> bool:
+def _done(run: Run, steps: int, study: Study) -> bool:
     """A run is done when its JSON exists with at least ``steps`` env steps (a larger ``--steps``
     extends finished runs from their checkpoints)."""
-    p = RUNS / f"{run.name}.json"
+    p = study.runs / f"{run.name}.json"
     return p.exists() and json.loads(p.read_text())["config"]["steps"] >= steps
 
 
 # --- running ------------------------------------------------------------------------------------------
 
-def run_one(run: Run, steps: int, envs: int, work: Path, eval_episodes: int, plot: bool) -> dict[str, Any]:
-    """Train (or resume) one run, evaluate it and write ``RUNS/<name>.json``."""
+def run_one(run: Run, steps: int, envs: int, work: Path, eval_episodes: int, plot: bool,
+            study: Study) -> dict[str, Any]:
+    """Train (or resume) one run, evaluate it and write ``<study runs>/<name>.json``."""
     from robots.common.run import train
     from robots.rccar import SPEC
     from robots.rccar.config import RCCarTrainConfig
@@ -110,13 +156,13 @@ def run_one(run: Run, steps: int, envs: int, work: Path, eval_episodes: int, plo
                                           "curve": summary["curve"]},
         "eval": res, "eval_train_starts": train_starts, "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    RUNS.mkdir(parents=True, exist_ok=True)
+    study.runs.mkdir(parents=True, exist_ok=True)
     if plot and run.seed == 0:
         res["trace"] = trace
-        record["plot"] = str(plot_episode(res, RUNS / f"{run.name}.png").relative_to(RESULTS.parent))
+        record["plot"] = str(plot_episode(res, study.runs / f"{run.name}.png").relative_to(RESULTS.parent))
         res.pop("trace")
     res.pop("checkpoint", None)
-    write_json(RUNS / f"{run.name}.json", record)
+    write_json(study.runs / f"{run.name}.json", record)
     return record
 
 
@@ -131,39 +177,41 @@ def eval_train_starts(run_dir: Path, episodes: int) -> dict[str, Any]:
 
 def run_all(args) -> None:
     """Every run of the plan not yet done, ``--workers`` at a time on Ray (``--address``: a running cluster)."""
-    work = Path(args.work).expanduser()
+    study = STUDIES[args.study]
+    work = Path(args.work).expanduser() / study.work_subdir
+    steps, envs = args.steps or study.steps, args.envs or study.envs
     only = set(args.only.split(",")) if args.only else None
-    runs = [r for r in plan() if not only or r.group in only]
+    runs = [r for r in plan(study) if not only or r.group in only]
 
     def describe(rec: dict[str, Any]) -> str:
         ev = rec["eval"]
         return (f"unpenalised {ev['unpenalized_reward']:.1f}, {ev['control_frequency_hz']:.2f} Hz, "
                 f"parked {100 * ev['parked_fraction']:.0f}%")
 
-    run_plan(runs, lambda r: run_one(r, args.steps, args.envs, work, args.eval_episodes, plot=not args.no_plot),
-             lambda r: _done(r, args.steps), describe, workers=args.workers, address=args.address)
+    run_plan(runs, lambda r: run_one(r, steps, envs, work, args.eval_episodes, plot=not args.no_plot, study=study),
+             lambda r: _done(r, steps, study), describe, workers=args.workers, address=args.address)
 
 
 # --- aggregation --------------------------------------------------------------------------------------
 
-def _load() -> list[dict[str, Any]]:
-    return [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
+def _load(study: Study) -> list[dict[str, Any]]:
+    return [json.loads(p.read_text()) for p in sorted(study.runs.glob("*.json"))]
 
 
-def _fill_train_start_evals(recs: list[dict[str, Any]], work: Path, episodes: int) -> None:
+def _fill_train_start_evals(recs: list[dict[str, Any]], work: Path, episodes: int, study: Study) -> None:
     """Add the training-start evaluation to run records made before it existed (from checkpoints)."""
     for r in recs:
         if "eval_train_starts" not in r and (work / r["name"] / "checkpoint.pt").is_file():
             r["eval_train_starts"] = eval_train_starts(work / r["name"], episodes)
-            (RUNS / f"{r['name']}.json").write_text(json.dumps(r, indent=1, allow_nan=True))
+            (study.runs / f"{r['name']}.json").write_text(json.dumps(r, indent=1, allow_nan=True))
 
 
-def _method_stats(main: list[dict[str, Any]], key: str) -> dict[str, Any]:
+def _method_stats(main: list[dict[str, Any]], key: str, study: Study) -> dict[str, Any]:
     """Per-method table, TARC-vs-baseline tests, travel ratios and settled frequencies on one eval set."""
     import numpy as np
 
     main = [r for r in main if key in r]
-    methods = [m for m, _ in MAIN if any(r["method"] == m for r in main)]
+    methods = [m for m, _ in study.methods if any(r["method"] == m for r in main)]
     per = {m: {k: [r[key][k] for r in main if r["method"] == m] for k in METRICS} for m in methods}
     table = {m: {k: seed_summary(v) for k, v in per[m].items()} for m in methods}
     comparisons: dict[str, Any] = {}
@@ -177,8 +225,9 @@ def _method_stats(main: list[dict[str, Any]], key: str) -> dict[str, Any]:
         ref = float(np.mean(per["PPO-30Hz"]["throttle_travel"]))
         travel = {m: float(np.mean(per[m]["throttle_travel"])) / ref if ref > 0 else math.nan for m in methods}
     settled = {m: {"measured_hz": table[m]["control_frequency_hz"]["mean"], "ci": table[m]["control_frequency_hz"]["ci"],
-                   "paper_hz": PAPER_FREQ[m], "f_min_hz": 30.0 / int(m.split("-")[1])}
-               for m in methods if m in PAPER_FREQ}
+                   "paper_hz": PAPER_FREQ.get(m), "f_min_hz": 30.0 / int(m.split("-")[1]),
+                   "as_authors": AUTHORS_EQUIV.get(m), "paper_hz_as_authors": PAPER_FREQ.get(AUTHORS_EQUIV.get(m))}
+               for m in methods if m.startswith("TARC")}
     return {"description": EVAL_SETS[key], "methods": methods, "table": table, "comparisons": comparisons,
             "throttle_travel_ratio_vs_ppo30": travel, "settled_frequency": settled}
 
@@ -186,19 +235,27 @@ def _method_stats(main: list[dict[str, Any]], key: str) -> dict[str, Any]:
 def aggregate(args) -> dict[str, Any]:
     import numpy as np
 
-    recs = _load()
+    study = STUDIES[args.study]
+    recs = _load(study)
     if not recs:
-        raise SystemExit(f"rccar_study: no run results in {RUNS}; run `python -m benchmarks.rccar_study run` first")
-    _fill_train_start_evals(recs, Path(args.work).expanduser(), args.eval_episodes)
+        raise SystemExit(f"rccar_study: no run results in {study.runs}; run `python -m benchmarks.rccar_study run "
+                         f"--study {study.name}` first")
+    _fill_train_start_evals(recs, Path(args.work).expanduser() / study.work_subdir, args.eval_episodes, study)
     main = [r for r in recs if r["group"] == "main"]
-    sets = {key: _method_stats(main, key) for key in EVAL_SETS}
-    budget = sorted([r for r in recs if r["group"] == "budget"], key=lambda r: r["config"]["budget"])
-    budget_rows = [{"K": r["config"]["budget"], "eval_ratio": r["eval"]["discounted_query_ratio"],
-                    "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
-                    "final_lambda": r["train"]["curve"][-1]["cost"],
-                    "unpenalized_reward": r["eval"]["unpenalized_reward"],
-                    "unpenalized_reward_train_starts": r.get("eval_train_starts", {}).get("unpenalized_reward"),
-                    "control_frequency_hz": r["eval"]["control_frequency_hz"]} for r in budget]
+    sets = {key: _method_stats(main, key, study) for key in EVAL_SETS}
+    budget = [r for r in recs if r["group"] == "budget"]
+    per_run = [{"K": r["config"]["budget"], "eval_ratio": r["eval"]["discounted_query_ratio"],
+                "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
+                "final_lambda": r["train"]["curve"][-1]["cost"],
+                "unpenalized_reward": r["eval"]["unpenalized_reward"],
+                "unpenalized_reward_train_starts": r.get("eval_train_starts", {}).get("unpenalized_reward"),
+                "control_frequency_hz": r["eval"]["control_frequency_hz"]} for r in budget]
+    budget_rows = []  # one row per K: the mean over its seeds
+    for k in sorted({row["K"] for row in per_run}):
+        rows = [row for row in per_run if row["K"] == k]
+        mean = {key: (float(np.mean([row[key] for row in rows])) if all(row[key] is not None for row in rows) else None)
+                for key in rows[0] if key != "K"}
+        budget_rows.append({"K": k, **mean, "seeds": len(rows)})
     for row in budget_rows:
         row["train_rel_error"] = abs(row["train_ratio"] - row["K"]) / row["K"]
         row["within_5pct"] = row["train_rel_error"] <= 0.05
@@ -216,17 +273,17 @@ def aggregate(args) -> dict[str, Any]:
                    f"parallel cars = {steps[0] / PAPER_STEPS:.1%} of the paper's {PAPER_STEPS:,} steps with {PAPER_ENVS} "
                    f"cars (training wall-clock per run {np.min(wall):.0f}-{np.max(wall):.0f} s on 1 CPU thread, shared machine)")
     iterations = {m: float(np.mean([len(r["train"]["curve"]) for r in main if r["method"] == m]))
-                  for m, _ in MAIN if any(r["method"] == m for r in main)}
+                  for m, _ in study.methods if any(r["method"] == m for r in main)}
     summary = {"eval_sets": sets, "budget_study": budget_rows, "cost_sweep": cost_rows,
                "ppo_iterations": iterations,
                "budget_note": budget_note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
                "paper": {"steps": PAPER_STEPS, "envs": PAPER_ENVS, "settled_hz": PAPER_FREQ,
                          "throttle_travel_reduction_hw": PAPER_TRAVEL_REDUCTION}}
-    (RESULTS / "rccar_summary.json").write_text(json.dumps(summary, indent=1, allow_nan=True))
-    _plot_curves(recs)
-    _plot_budget(budget_rows, sets["eval_train_starts"]["table"].get("PPO-30Hz"))
+    study.out("summary.json").write_text(json.dumps(summary, indent=1, allow_nan=True))
+    _plot_curves(recs, study)
+    _plot_budget(budget_rows, sets["eval_train_starts"]["table"].get("PPO-30Hz"), study)
     _print(summary)
-    _write_note(summary)
+    _write_note(summary, study)
     return summary
 
 
@@ -235,10 +292,14 @@ def _claims(st: dict[str, Any]) -> list[str]:
     lines = []
     for m, f in st["settled_frequency"].items():
         at_min = abs(f["measured_hz"] - f["f_min_hz"]) < 0.05 * f["f_min_hz"]
-        lines.append(f"- **{m} settles at {f['measured_hz']:.2f} Hz** (CI {fmt(f['ci'][0])}-{fmt(f['ci'][1])}); paper: "
-                     f"~{f['paper_hz']:g} Hz. " + ("It sits at its lower bound f_max / i = "
-                                                   f"{f['f_min_hz']:g} Hz (always the longest hold)." if at_min else
-                                                   f"Lower bound f_max / i = {f['f_min_hz']:g} Hz."))
+        paper = [f"paper's {m}: ~{f['paper_hz']:g} Hz"] if f.get("paper_hz") else []
+        if f.get("paper_hz_as_authors"):
+            paper.append(f"paper's {f['as_authors']} (holds 1..{int(m.split('-')[1])}, the same range): "
+                         f"~{f['paper_hz_as_authors']:g} Hz")
+        lines.append(f"- **{m} settles at {f['measured_hz']:.2f} Hz** (CI {fmt(f['ci'][0])}-{fmt(f['ci'][1])}); "
+                     + ("; ".join(paper) or "no paper figure") + ". "
+                     + ("It sits at its lower bound f_max / i = " f"{f['f_min_hz']:g} Hz (always the longest hold)."
+                        if at_min else f"Lower bound f_max / i = {f['f_min_hz']:g} Hz."))
     for name, c in st["comparisons"].items():
         u = c["unpenalized_reward"]
         if "delta" not in u:
@@ -257,6 +318,14 @@ def _claims(st: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _paper_hz(f: dict[str, Any]) -> str:
+    """The paper's settled rate for a TARC-i, for its own i and as the authors' TARC-(i + 1) range."""
+    parts = [f"~{f['paper_hz']:g} Hz"] if f.get("paper_hz") else []
+    if f.get("paper_hz_as_authors"):
+        parts.append(f"~{f['paper_hz_as_authors']:g} Hz as {f['as_authors']}")
+    return ", ".join(parts) or "n/a"
+
+
 def _reading_rates(s: dict[str, Any]) -> list[str]:
     """Statements about the settled rates and the throttle travel that the measured numbers support."""
     st = s["eval_sets"]["eval"]
@@ -269,7 +338,7 @@ def _reading_rates(s: dict[str, Any]) -> list[str]:
                      "(TARC-4 ~10 Hz rather than 7.5 Hz).")
     elif sf:
         lines.append("- **Settled frequency.** " + "; ".join(f"{m} {f['measured_hz']:.2f} Hz (f_min {f['f_min_hz']:g} Hz, "
-                                                               f"paper ~{f['paper_hz']:g} Hz)" for m, f in sf.items()) + ".")
+                                                               f"paper {_paper_hz(f)})" for m, f in sf.items()) + ".")
     tt = s["eval_sets"]["eval_train_starts"]["table"]
     if "TARC-4" in tt and "PPO-7.5Hz" in tt:
         from tarc_core.stats import permutation_test
@@ -298,10 +367,12 @@ def _reading_rates(s: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _write_note(s: dict[str, Any]) -> None:
-    """benchmarks/results/rccar_study.md: the tables and the paper's claims point by point."""
+def _write_note(s: dict[str, Any], study: Study) -> None:
+    """benchmarks/results/<prefix>_study.md: the tables and the paper's claims point by point."""
+    flag = "" if study.name == "cpu" else f" --study {study.name}"
     out = ["# RC-car study (simulation), reproduced on the CPU", "",
-           "Generated by `python -m benchmarks.rccar_study aggregate` from `benchmarks/results/rccar_runs/*.json`.", "",
+           f"Generated by `python -m benchmarks.rccar_study aggregate{flag}` from "
+           f"`benchmarks/results/{study.runs.name}/*.json`.", "",
            f"**Budget.** {s['budget_note']}.", ""]
     for key, st in s["eval_sets"].items():
         out += [f"## {st['description']}", "",
@@ -322,15 +393,16 @@ def _write_note(s: dict[str, Any]) -> None:
             out.append(f"| {r['K']:g} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
                        f"({'within' if r['within_5pct'] else 'outside'} 5%) | {r['eval_ratio']:.3f} | {r['final_lambda']:.3f} | "
                        f"{r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} |")
-        out += ["", "Plot: `rccar_budget.png`. Paper (figure 3, Go1): realised ratio within 5% of K for every K.", ""]
+        out += ["", f"Plot: `{study.out('budget.png').name}`. Paper (figure 3, Go1): realised ratio within 5% of K for "
+                "every K.", ""]
     if s["cost_sweep"]:
         out += [f"## Query-cost sensitivity (TARC-{COST_HOLD}, seed 0; appendix C)", "",
                 "| c | unpenalised (eval starts) | unpenalised (train starts) | control freq (Hz) |", "|---|---|---|---|"]
         out += [f"| {r['c']:g} | {r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} | "
                 f"{r['control_frequency_hz']:.2f} |" for r in s["cost_sweep"]]
         out += ["", "Paper: the RC car's frequency is insensitive to c (each TARC-i keeps its rate).", ""]
-    out += ["Learning curves: `rccar_learning_curves.png`; one evaluation episode per method (seed 0): "
-            "`rccar_runs/<method>_s0.png`.", ""]
+    out += [f"Learning curves: `{study.out('learning_curves.png').name}`; one evaluation episode per method (seed 0): "
+            f"`{study.runs.name}/<method>_s0.png`.", ""]
     it = s.get("ppo_iterations", {})
     if it:
         out += ["## Reading the numbers", "",
@@ -344,7 +416,7 @@ def _write_note(s: dict[str, Any]) -> None:
                 "a policy that has not yet learnt the 180-degree turn drives off and scores below an idle car "
                 "(about 7.4 on this set, measured with an untrained policy, which barely moves). The training-start table shows what the policies have learnt so far.",
                 ] + _reading_rates(s) + [""]
-    (RESULTS / "rccar_study.md").write_text("\n".join(out))
+    study.out("study.md").write_text("\n".join(out))
 
 
 def _print(s: dict[str, Any]) -> None:
@@ -372,7 +444,7 @@ def _print(s: dict[str, Any]) -> None:
                       f" ({'equivalent' if u['equivalent'] else 'not shown equivalent'})")
         print("Settled control frequency (measured vs paper):")
         for m, f in st["settled_frequency"].items():
-            print(f"  {m:<8} {f['measured_hz']:.2f} Hz CI [{fmt(f['ci'][0])}, {fmt(f['ci'][1])}]  paper ~{f['paper_hz']:g} Hz"
+            print(f"  {m:<8} {f['measured_hz']:.2f} Hz CI [{fmt(f['ci'][0])}, {fmt(f['ci'][1])}]  paper {_paper_hz(f)}"
                   f"  (f_min {f['f_min_hz']:g} Hz)")
         if st["throttle_travel_ratio_vs_ppo30"]:
             print("Throttle travel relative to PPO-30Hz (paper, hardware: TARC 0.79):")
@@ -391,7 +463,7 @@ def _print(s: dict[str, Any]) -> None:
                   f"{fmt(r['unpenalized_reward_train_starts'], 1)})  {r['control_frequency_hz']:.2f} Hz")
 
 
-def _plot_curves(recs: list[dict[str, Any]]) -> None:
+def _plot_curves(recs: list[dict[str, Any]], study: Study) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -399,7 +471,7 @@ def _plot_curves(recs: list[dict[str, Any]]) -> None:
     import numpy as np
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for m, _ in MAIN:
+    for m, _ in study.methods:
         rs = [r for r in recs if r["group"] == "main" and r["method"] == m]
         if not rs:
             continue
@@ -423,11 +495,11 @@ def _plot_curves(recs: list[dict[str, Any]]) -> None:
     axes[0].legend(fontsize=8)
     fig.suptitle("RC car: learning curves (mean, band = min-max over seeds)")
     fig.tight_layout()
-    fig.savefig(RESULTS / "rccar_learning_curves.png", dpi=110)
+    fig.savefig(study.out("learning_curves.png"), dpi=110)
     plt.close(fig)
 
 
-def _plot_budget(rows: list[dict[str, Any]], ppo30: dict[str, Any] | None) -> None:
+def _plot_budget(rows: list[dict[str, Any]], ppo30: dict[str, Any] | None, study: Study) -> None:
     if not rows:
         return
     import matplotlib
@@ -456,7 +528,7 @@ def _plot_budget(rows: list[dict[str, Any]], ppo30: dict[str, Any] | None) -> No
     a1.legend(fontsize=8)
     fig.suptitle("RC car: hard query budget by dual ascent (eq. 4)")
     fig.tight_layout()
-    fig.savefig(RESULTS / "rccar_budget.png", dpi=110)
+    fig.savefig(study.out("budget.png"), dpi=110)
     plt.close(fig)
 
 
@@ -464,8 +536,9 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.rccar_study", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run")
-    r.add_argument("--steps", type=int, default=3_000_000, help="env steps per run (paper: 75M)")
-    r.add_argument("--envs", type=int, default=256, help="parallel cars per run (paper: 2048)")
+    r.add_argument("--study", choices=sorted(STUDIES), default="cpu", help="which study (default: cpu)")
+    r.add_argument("--steps", type=int, default=None, help="env steps per run (default: the study's; paper: 75M)")
+    r.add_argument("--envs", type=int, default=None, help="parallel cars per run (default: the study's; paper: 2048)")
     r.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
     r.add_argument("--eval-episodes", type=int, default=100)
     r.add_argument("--only", default=None, help="comma list of groups: main,budget,cost")
@@ -473,10 +546,11 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     r.add_argument("--address", default=None, help="a running Ray cluster (`ray start --head`); default: a local one")
     ag = sub.add_parser("aggregate")
+    ag.add_argument("--study", choices=sorted(STUDIES), default="cpu", help="which study (default: cpu)")
     ag.add_argument("--work", default=DEFAULT_WORK)
     ag.add_argument("--eval-episodes", type=int, default=100)
     args = p.parse_args(argv)
-    if args.cmd == "run" and (args.steps < 1 or args.envs < 1):
+    if args.cmd == "run" and ((args.steps is not None and args.steps < 1) or (args.envs is not None and args.envs < 1)):
         p.error(f"--steps and --envs must be >= 1, got {args.steps} and {args.envs}")
     if args.cmd == "run" and args.workers < 1:
         p.error(f"--workers must be >= 1, got {args.workers}")
