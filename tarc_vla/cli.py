@@ -70,8 +70,9 @@ def _parser() -> argparse.ArgumentParser:
     defaults = argparse.ArgumentDefaultsHelpFormatter
 
     t = sub.add_parser("train", help="train a steering policy (SAC on the semi-Markov problem)", formatter_class=defaults)
-    add_flags(t.add_argument_group("task and base model"), TrainConfig, "train.", ("suite", "task"))
-    add_flags(t.add_argument_group("task and base model"), TarcConfig, "train.policy.", ("base", "base_dtype", "device"))
+    task = t.add_argument_group("task and base model")
+    add_flags(task, TrainConfig, "train.", ("suite", "task"))
+    add_flags(task, TarcConfig, "train.policy.", ("base", "base_dtype", "device"))
     m = t.add_argument_group("mode (one code path; default: TARC with soft cost c)")
     add_flags(m, BudgetConfig, "train.budget.", ("cost", "k", "dual_lr"))
     add_flags(m, TarcConfig, "train.policy.", ("fixed_length",))

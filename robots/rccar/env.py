@@ -9,8 +9,10 @@ the task of :mod:`robots.rccar.task`:
   Markov;
 * observation (13): ``[p_x, p_y, sin theta, cos theta, v_x, v_y, omega, a_{t-1}, a_{t-2}, a_{t-3}]``
   with world-frame velocities; TARC adds t / T through ``tarc_core.wrappers.TimeAdaptiveVecEnv``;
-* domain randomisation redrawn per env at every reset, from training or evaluation starts, with
-  one counter-based random stream per (seed, env, episode) (:mod:`robots.common.rng`);
+* a new start and new randomised car parameters drawn per env at every reset, from training or
+  evaluation starts, with one counter-based random stream per (seed, env, episode)
+  (:mod:`robots.common.rng`). This differs from Brax's auto-reset, which returns each env to its
+  own first start and car: every episode here sees a new car and start (more variety per run);
 * the ``tarc_core.vec_env.VecEnv`` protocol: ``step(action, active)`` leaves inactive envs
   untouched, finished envs auto-reset inside the call (``info["final_obs"]``), and
   ``info["applied_action"]`` / ``info["command_travel"]`` carry the delayed action the motor

@@ -1,0 +1,35 @@
+"""The RC-car study's plan and aggregation: the paper study's order and parts, and the small study's
+committed tables rebuilt unchanged from its committed run records."""
+
+import argparse
+import shutil
+from pathlib import Path
+
+import benchmarks.rccar_study as study_mod
+from benchmarks.rccar_study import STUDIES, plan
+
+COMMITTED = Path(study_mod.__file__).resolve().parent / "results"
+
+
+def test_paper_plan_runs_seed_zero_of_every_part_first():
+    runs = plan(STUDIES["paper"])
+    names = [r.name for r in runs]
+    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4  # 8 methods x 5 seeds, K x 5 seeds, c sweep
+    first = runs[:16]
+    assert {r.seed for r in first} == {0} and {r.group for r in first} == {"main", "budget", "cost"}
+    # the authors' TARC-4 / TARC-10 hold at most 3 / 9 steps: our TARC-3 / TARC-9 are in the plan
+    assert {"TARC-3_s0", "TARC-9_s0"} <= set(names)
+    assert {r.cfg["max_hold"] for r in runs if r.method in ("TARC-3", "TARC-9")} == {3, 9}
+    assert STUDIES["paper"].steps == 75_000_000 and STUDIES["paper"].envs == 2048
+    cpu = [r.name for r in plan(STUDIES["cpu"])]
+    assert "TARC-3_s0" not in cpu and len(cpu) == 6 * 5 + 4 + 4
+
+
+def test_small_study_aggregate_reproduces_the_committed_table(tmp_path, monkeypatch):
+    shutil.copytree(COMMITTED / "rccar_runs", tmp_path / "rccar_runs")
+    monkeypatch.setattr(study_mod, "RESULTS", tmp_path)
+    summary = study_mod.aggregate(argparse.Namespace(study="cpu", work=str(tmp_path / "work"), eval_episodes=100))
+    assert (tmp_path / "rccar_study.md").read_text() == (COMMITTED / "rccar_study.md").read_text()
+    assert summary["runs"] == len(list((COMMITTED / "rccar_runs").glob("*.json")))
+    for name in ("rccar_learning_curves.png", "rccar_budget.png", "rccar_summary.json"):
+        assert (tmp_path / name).stat().st_size > 0
