@@ -405,13 +405,15 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
             f"`{study.runs.name}/<method>_s0.png`.", ""]
     it = s.get("ppo_iterations", {})
     if it:
+        short = s["steps_per_run"][0] < PAPER_STEPS
         out += ["## Reading the numbers", "",
-                "- **Budget.** Every method gets the same number of env steps, as in the paper, but here that is "
-                f"{s['steps_per_run'][0] / PAPER_STEPS:.1%} of the paper's 75M. A method querying at f Hz makes f / 30 as many "
+                "- **Budget.** Every method gets the same number of env steps, as in the paper"
+                + (f", but here that is {s['steps_per_run'][0] / PAPER_STEPS:.1%} of the paper's 75M" if short else
+                   " (75M)") + ". A method querying at f Hz makes f / 30 as many "
                 "PPO decisions per env step, so it gets proportionally fewer PPO iterations (each iteration has the same "
                 "number of decisions and gradient steps): " + ", ".join(f"{m} {v:.0f}" for m, v in it.items()) +
-                " iterations. The paper's runs are converged; these are early in training, and the ranking here "
-                "mostly follows the number of iterations, not the control rate.",
+                " iterations." + (" The paper's runs are converged; these are early in training, and the ranking here "
+                                  "mostly follows the number of iterations, not the control rate." if short else ""),
                 "- **Evaluation starts need the drift.** The paper's evaluation set starts facing away from the goal; "
                 "a policy that has not yet learnt the 180-degree turn drives off and scores below an idle car "
                 "(about 7.4 on this set, measured with an untrained policy, which barely moves). The training-start table shows what the policies have learnt so far.",
