@@ -1,9 +1,7 @@
 """`tarc rccar` command line: one-line errors for bad input, and a short end-to-end train + eval."""
 
-import json
 
 import pytest
-import torch
 
 from robots.cli import main
 

@@ -223,7 +223,7 @@ def test_transform_reward_adds_the_query_cost_of_eq3():
     w = gym.wrappers.TransformReward(TimeAdaptiveWrapper(inner, max_hold=4, gamma=gamma, max_episode_steps=20),
                                      lambda r: r - c)
     w.reset(seed=0)
-    durations, Rs, ks, done = [3, 4, 1, 4, 4], [], [], False
+    durations, Rs, ks = [3, 4, 1, 4, 4], [], []
     for d in durations:
         _, R, te, tr, info = w.step((np.zeros(2, np.float32), d))
         Rs.append(R)

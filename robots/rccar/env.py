@@ -24,8 +24,7 @@ the task of :mod:`robots.rccar.task`:
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
