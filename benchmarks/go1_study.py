@@ -52,6 +52,9 @@ MAIN = (("PPO-50Hz", dict(variant="fixed", rate=50.0)), ("PPO-20Hz", dict(varian
         ("TARC-4", dict(variant="tarc", max_hold=4, cost=COST)))
 BUDGETS = (0.3, 0.4, 0.6, 0.7)
 BUDGET_HOLD = 4
+PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)),)
+"""Targeted seed-0 runs on the TARC-4 collapse: without the query cost, does TARC-4 learn to stand and walk
+as PPO-50Hz does at the same budget (then the cost, not the hold, makes it fall)?"""
 EVAL_EPISODES = 32
 PAPER = {"tarc_queries_per_1000": 365, "tarc_vs_ppo50_delta": -0.45, "tarc_vs_ppo20_delta": 1.93,
          "tarc_seed_rewards": (29.7, 30.6), "ppo20_seed_rewards": (21.5, 31.7)}
@@ -65,7 +68,7 @@ METRICS = ("unpenalized_reward", "penalized_reward", "queries_per_1000_steps", "
 class Run:
     name: str      # file stem, e.g. "TARC-4_s0", "TARC-4_K0.6_s0"
     method: str    # table row
-    group: str     # "main" | "budget"
+    group: str     # "main" | "budget" | "probe"
     seed: int
     cfg: dict[str, Any]
 
@@ -75,7 +78,8 @@ def plan() -> list[Run]:
     main = [Run(f"{m}_s{s}", m, "main", s, {**kw, "seed": s}) for s in SEEDS for m, kw in MAIN]
     budget = [Run(f"TARC-{BUDGET_HOLD}_K{k:g}_s0", f"TARC-{BUDGET_HOLD} K={k:g}", "budget", 0,
                   dict(variant="tarc", max_hold=BUDGET_HOLD, cost=COST, budget=k, seed=0)) for k in BUDGETS]
-    return main[:len(MAIN)] + budget + main[len(MAIN):]
+    probe = [Run(f"{name}_s0", method, "probe", 0, {**kw, "seed": 0}) for name, method, kw in PROBES]
+    return main[:len(MAIN)] + budget + probe + main[len(MAIN):]
 
 
 def _done(run: Run, steps: int) -> bool:
@@ -159,8 +163,14 @@ def aggregate(args) -> dict[str, Any]:
     note = (f"{', '.join(f'{s:,}' for s in steps)} env steps per run with {', '.join(map(str, envs))} parallel envs = "
             f"{steps[0] / PAPER_STEPS:.2%} of the paper's {PAPER_STEPS:,} steps with {PAPER_ENVS} envs (training "
             f"wall-clock per run {min(wall) / 60:.0f}-{max(wall) / 60:.0f} min on 1 CPU thread, shared machine)")
+    probes = [{"method": r["method"], "c": r["config"]["cost"], "env_steps": r["train"]["env_steps"],
+               "final_train_return": r["train"]["curve"][-1]["episode_return"],
+               **{k: r["summary"][k] for k in METRICS}} for r in recs if r["group"] == "probe"]
+    reference = {m: {"env_steps": int(np.mean([r["train"]["env_steps"] for r in main if r["method"] == m])),
+                     "final_train_return": float(np.mean([r["train"]["curve"][-1]["episode_return"] for r in main
+                                                          if r["method"] == m]))} for m in methods}
     summary = {"methods": methods, "table": table, "by_scenario": by_scenario, "comparisons": comparisons,
-               "budget_study": budget, "budget_note": note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
+               "probes": probes, "probe_reference": reference, "budget_study": budget, "budget_note": note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
                "paper": {"steps": PAPER_STEPS, "envs": PAPER_ENVS, **PAPER}}
     write_json(RESULTS / "go1_summary.json", summary)
     curves = {m: [r["train"]["curve"] for r in main if r["method"] == m] for m in methods}
@@ -230,6 +240,18 @@ def _write_note(s: dict[str, Any]) -> None:
                 f"{r['unpenalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} |" for r in s["budget_study"]]
         out += ["", "Paper (figure 3): realised ratio within 5% of K for every K; reward below PPO-50Hz at K = 0.3-0.4, "
                 "within its CI at K >= 0.6. Plot: `go1_budget.png`."]
+    if s.get("probes"):
+        out += ["", "## Targeted runs (seed 0)", "",
+                "| run | c | env steps | final training return | unpenalised (scenarios) | queries / 1000 steps | falls |",
+                "|---|---|---|---|---|---|---|"]
+        out += [f"| {r['method']} | {r['c']:g} | {r['env_steps']:,} | {r['final_train_return']:.3f} | "
+                f"{r['unpenalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} | {100 * r['fall_fraction']:.0f}% |"
+                for r in s["probes"]]
+        out += [f"| {m} (main, mean of seeds) | - | {v['env_steps']:,} | {v['final_train_return']:.3f} | "
+                f"{t[m]['unpenalized_reward']['mean']:.2f} | {t[m]['queries_per_1000_steps']['mean']:.0f} | "
+                f"{100 * t[m]['fall_fraction']['mean']:.0f}% |" for m, v in s["probe_reference"].items()]
+        out += ["", "With c = 0 the hold is free: a TARC-4 that learns like PPO-50Hz here while TARC-4 at c = 0.005 falls "
+                "shows that the cost, paid per decision while the clipped task reward is still ~0, drives the collapse."]
     out += ["", "Learning curves: `go1_learning_curves.png`.", ""]
     (RESULTS / "go1_study.md").write_text("\n".join(out))
 
@@ -242,7 +264,7 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--envs", type=int, default=ENVS, help=f"parallel envs per run (default: {ENVS})")
     r.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
     r.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES, help="episodes per scenario")
-    r.add_argument("--only", default=None, help="comma list of groups: main,budget")
+    r.add_argument("--only", default=None, help="comma list of groups: main,budget,probe")
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     r.add_argument("--address", default=None, help="a running Ray cluster (default: a local one)")
     sub.add_parser("aggregate")

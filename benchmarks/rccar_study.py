@@ -59,10 +59,14 @@ BUDGET_HOLD = 5
 COSTS = (0.01, 0.03, 0.3, 1.0)
 COST_HOLD = 4
 PROBES = (("TARC-5_c0", "TARC-5 c=0", dict(variant="tarc", max_hold=5, cost=0.0)),
+          ("TARC-5_K0.3_l0", "TARC-5 K=0.3 lambda0=0", dict(variant="tarc", max_hold=5, budget=0.3, cost=0.0)),
+          ("TARC-5_K0.4_l0", "TARC-5 K=0.4 lambda0=0", dict(variant="tarc", max_hold=5, budget=0.4, cost=0.0)),
           ("TARC-10_c0", "TARC-10 c=0", dict(variant="tarc", max_hold=10, cost=0.0)),
           ("TARC-10_K0.15", "TARC-10 K=0.15", dict(variant="tarc", max_hold=10, budget=0.15)))
-"""Targeted runs on whether the budget can bind: the query ratio the task reward alone chooses (c = 0) and a
-budget below it (TARC-10, K = 0.15)."""
+"""Targeted runs on whether the budget can bind: the query ratio the task reward alone chooses (c = 0); the
+budgets below it started from lambda = 0 instead of the default 0.1 (does the policy then approach K from above
+and track it, where from lambda = 0.1 it overshoots to long holds and stays there once lambda reaches 0?); and
+a budget below TARC-10's free ratio (K = 0.15)."""
 MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
            "TARC-9": "PPO-7.5Hz"}
 """Matched fixed rates: the paper pairs TARC-4 with 10 Hz and TARC-5 with 7.5 Hz (appendix C); TARC-10

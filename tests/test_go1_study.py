@@ -9,12 +9,13 @@ import benchmarks.go1_study as study
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 1
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
     assert cfg["TARC-4_s1"] == dict(variant="tarc", max_hold=4, cost=0.005, seed=1)
     assert cfg["PPO-20Hz_s2"] == dict(variant="fixed", rate=20.0, seed=2)
+    assert runs[7].name == "TARC-4_c0_s0" and runs[7].group == "probe" and cfg["TARC-4_c0_s0"]["cost"] == 0.0
 
 
 def _record(name, method, group, seed, reward, queries, budget=None, ratio=0.5):
@@ -38,6 +39,9 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     recs = [_record(f"{m}_s{s}", m, "main", s, r + 0.1 * s, q) for s in (0, 1, 2)
             for m, r, q in (("PPO-50Hz", 30.0, 1000), ("PPO-20Hz", 25.0, 400), ("TARC-4", 30.05, 360))]
     recs.append(_record("TARC-4_K0.3_s0", "TARC-4 K=0.3", "budget", 0, 27.0, 300, budget=0.3, ratio=0.29))
+    probe = _record("TARC-4_c0_s0", "TARC-4 c=0", "probe", 0, 12.0, 700)
+    probe["config"]["cost"] = 0.0
+    recs.append(probe)
     for r in recs:
         (tmp_path / "go1_runs" / f"{r['name']}.json").write_text(json.dumps(r))
     s = study.aggregate(argparse.Namespace())
@@ -48,4 +52,7 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert row["K"] == 0.3 and abs(row["train_rel_error"] - 1 / 30) < 1e-9 and row["within_5pct"]
     md = (tmp_path / "go1_study.md").read_text()
     assert "TARC-4 makes 360 queries per 1000 env steps (64% fewer" in md and "within 5%" in md
+    (p,) = s["probes"]
+    assert p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
+    assert "| TARC-4 c=0 | 0 | 6,000 | 5.000 | 13.00 | 700 | 0% |" in md
     assert (tmp_path / "go1_learning_curves.png").stat().st_size > 0 and (tmp_path / "go1_budget.png").stat().st_size > 0

@@ -14,11 +14,12 @@ COMMITTED = Path(study_mod.__file__).resolve().parent / "results"
 def test_paper_plan_runs_seed_zero_of_every_part_first():
     runs = plan(STUDIES["paper"])
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 3  # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes
+    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 5  # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes
     first = runs[:19]
     assert {r.seed for r in first} == {0} and {r.group for r in first} == {"main", "budget", "cost", "probe"}
     probes = {r.name: r.cfg for r in runs if r.group == "probe"}
     assert probes["TARC-5_c0_s0"]["cost"] == 0.0 and probes["TARC-10_K0.15_s0"]["budget"] == 0.15
+    assert probes["TARC-5_K0.3_l0_s0"]["budget"] == 0.3 and probes["TARC-5_K0.3_l0_s0"]["cost"] == 0.0
     # the authors' TARC-4 / TARC-10 hold at most 3 / 9 steps: our TARC-3 / TARC-9 are in the plan
     assert {"TARC-3_s0", "TARC-9_s0"} <= set(names)
     assert {r.cfg["max_hold"] for r in runs if r.method in ("TARC-3", "TARC-9")} == {3, 9}
