@@ -76,7 +76,7 @@ def train_config(run: Run, args, work: Path):
     from tarc_vla.training.config import TrainConfig
 
     mode = dict(run.mode)
-    policy = {"base": args.base, "encoder": args.encoder, "device": "cpu"}
+    policy = {"base": args.base, "encoder": args.encoder, "noise_shape": args.noise, "device": "cpu"}
     if "qf" in mode:
         policy["fixed_length"] = mode.pop("qf")
     budget = {key: mode.pop(name) for name, key in (("cost", "cost"), ("budget", "k")) if name in mode}
@@ -525,6 +525,10 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--warmup", type=int, default=500, help="random decisions before updates (DSRL: 500; the 10k study: 40)")
     r.add_argument("--encoder", default="prefix", choices=["prefix", "cnn"],
                    help="steering observation: pi0's prefix features + MLP (the paper's lightweight MLP) or the 64x64 CNN")
+    r.add_argument("--noise", default="full", choices=["full", "tiled"],
+                   help="steering noise shape: full 50x32 (the paper's; chosen by `tarc-vla base-eval`: the 96x96 "
+                        "base succeeds 0.2 with tanh-full noise, 0.0 with tanh-tiled, 10 episodes) or one 32-D "
+                        "vector tiled over the chunk (the 10k study's)")
     r.add_argument("--task", type=int, default=57)
     r.add_argument("--seeds", type=_seeds, default=[0, 1, 2, 3, 4], help="training seeds (comma list; the paper: 5)")
     r.add_argument("--only", default=None, help="comma list of run stems, e.g. TARC-c20,DSRL-QF20")
