@@ -76,7 +76,8 @@ def train_config(run: Run, args, work: Path):
     from tarc_vla.training.config import TrainConfig
 
     mode = dict(run.mode)
-    policy = {"base": args.base, "encoder": args.encoder, "noise_shape": args.noise, "device": "cpu"}
+    policy = {"base": args.base, "encoder": args.encoder, "noise_shape": args.noise, "init_std": args.init_std,
+              "device": "cpu"}
     if "qf" in mode:
         policy["fixed_length"] = mode.pop("qf")
     budget = {key: mode.pop(name) for name, key in (("cost", "cost"), ("budget", "k")) if name in mode}
@@ -122,8 +123,9 @@ def base_info(base: str) -> dict[str, Any]:
         info["success_rate_zero_noise"] = json.loads(zero.read_text())["success_rate"]
     # every `tarc-vla base-eval --noise NAME` of the base: a checkpoint's sampled evaluation is compared with
     # the base under its `base_noise` (tanh-tiled / tanh-full), its deterministic one with the zero noise
+    # (keyed like the files: ``tanh-tiled``, ``tanh-tiled_std0.5``, ...; see :func:`base_noise_key`)
     info["success_rate_by_noise"] = {
-        json.loads(f.read_text()).get("noise_name", f.stem.removeprefix("base_eval_") or "iid"): json.loads(f.read_text())["success_rate"]
+        f.stem.removeprefix("base_eval").removeprefix("_") or "iid": json.loads(f.read_text())["success_rate"]
         for f in sorted(path.glob("base_eval*.json"))} if path.is_dir() else {}
     return info
 
@@ -203,10 +205,20 @@ def _run_metrics(rec: dict[str, Any]) -> dict[str, float]:
     if "deterministic_eval" in last:  # a run evaluated both ways: the mode, and the base under each one's noise
         by_noise = rec["base"].get("success_rate_by_noise", {})
         out["success_rate_mode"] = last["deterministic_eval"]["success_rate"]
+        std = rec["config"].get("policy", {}).get("init_std", 1.0)
         for key, ev in (("base_same_noise", last), ("base_same_noise_mode", last["deterministic_eval"])):
-            if ev.get("base_noise") in by_noise:
-                out[key] = by_noise[ev["base_noise"]]
+            name = base_noise_key(ev.get("base_noise"), std)
+            if name in by_noise:
+                out[key] = by_noise[name]
     return out
+
+
+def base_noise_key(noise: str | None, init_std: float) -> str | None:
+    """The ``base_eval_<key>.json`` that holds the base under an evaluation's noise: ``tarc-vla base-eval
+    --noise N --noise-std S`` writes ``N_std<S>`` for the tanh noises when S != 1 (the actor's ``init_std``)."""
+    if noise is None or not noise.startswith("tanh-") or init_std == 1.0:
+        return noise
+    return f"{noise}_std{init_std:g}"
 
 
 CURVES = ("success_rate", "pi0_calls_per_episode", "chunk_length_mean")  # the metrics followed over training
@@ -525,10 +537,13 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--warmup", type=int, default=500, help="random decisions before updates (DSRL: 500; the 10k study: 40)")
     r.add_argument("--encoder", default="prefix", choices=["prefix", "cnn"],
                    help="steering observation: pi0's prefix features + MLP (the paper's lightweight MLP) or the 64x64 CNN")
-    r.add_argument("--noise", default="full", choices=["full", "tiled"],
-                   help="steering noise shape: full 50x32 (the paper's; chosen by `tarc-vla base-eval`: the 96x96 "
-                        "base succeeds 0.2 with tanh-full noise, 0.0 with tanh-tiled, 10 episodes) or one 32-D "
-                        "vector tiled over the chunk (the 10k study's)")
+    r.add_argument("--noise", default="tiled", choices=["tiled", "full"],
+                   help="steering noise shape: one 32-D vector tiled over the chunk (DSRL's reference) or the full "
+                        "50x32 (the paper's description; its 1,600-D action makes each SAC update ~10x dearer, too "
+                        "slow for 50k steps on two CPUs)")
+    r.add_argument("--init-std", type=float, default=0.5,
+                   help="the actor's initial std before the tanh (DSRL: 1); 0.5 because the 96x96 base succeeds "
+                        "4/30 with tanh-tiled noise at std 0.5 against 2/30 at std 1 (and 6/30 with tanh-full)")
     r.add_argument("--task", type=int, default=57)
     r.add_argument("--seeds", type=_seeds, default=[0, 1, 2, 3, 4], help="training seeds (comma list; the paper: 5)")
     r.add_argument("--only", default=None, help="comma list of run stems, e.g. TARC-c20,DSRL-QF20")

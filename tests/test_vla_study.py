@@ -223,3 +223,31 @@ def test_both_evaluations_and_the_base_under_the_same_noise_reach_the_table(resu
     assert q20["base_same_noise"]["seeds"] == pytest.approx([0.2, 0.2])
     assert q20["base_same_noise_mode"]["seeds"] == pytest.approx([0.45, 0.45])
     assert "success_rate_mode" not in t["DSRL QF=32"]
+
+
+def test_the_base_is_read_under_the_actors_initial_std(results):
+    """A run whose actor starts at init_std 0.5 is compared with ``base_eval_tanh-tiled_std0.5.json``, not
+    with the std-1 file of the same noise name."""
+    rec = _record("DSRL QF=20", 0, [3, 4], [20] * 3)
+    c = rec["config"]  # a nested record, as the study writes them now
+    rec["config"] = {**c, "policy": {"encoder": "prefix", "noise_shape": "tiled", "l_min": 5, "l_max": 50, "init_std": 0.5}}
+    for cp in rec["checkpoints"]:
+        cp.update(deterministic=False, base_noise="tanh-tiled")
+        cp["deterministic_eval"] = {**_evaluation(cp["env_steps"], [_episode(j < 6, [20] * 3) for j in range(10)]),
+                                    "deterministic": True, "base_noise": "zero"}
+    rec["base"]["success_rate_by_noise"] = {"tanh-tiled": 0.07, "tanh-tiled_std0.5": 0.13, "zero": 0.2}
+    vla_study.write_json(vla_study.RUNS / f"{rec['name']}.json", rec)
+    q20 = vla_study.aggregate(None)["table"]["DSRL QF=20"]
+    assert q20["base_same_noise"]["seeds"] == pytest.approx([0.13])
+    assert q20["base_same_noise_mode"]["seeds"] == pytest.approx([0.2])
+    assert vla_study.base_noise_key("tanh-full", 1.0) == "tanh-full" and vla_study.base_noise_key("zero", 0.5) == "zero"
+
+
+def test_base_info_keys_every_base_eval_file_by_its_name(tmp_path):
+    base = tmp_path / "base57"
+    base.mkdir()
+    for stem, rate in (("base_eval", 0.2), ("base_eval_tanh-tiled", 0.07), ("base_eval_tanh-tiled_std0.5", 0.13)):
+        (base / f"{stem}.json").write_text(json.dumps({"success_rate": rate, "success_rate_ci": [0, 1], "per_seed": {},
+                                                       "length": 20, "episodes_per_seed": 10, "noise_name": "x"}))
+    assert vla_study.base_info(str(base))["success_rate_by_noise"] == {"iid": 0.2, "tanh-tiled": 0.07,
+                                                                        "tanh-tiled_std0.5": 0.13}
