@@ -36,3 +36,14 @@ def test_small_study_aggregate_reproduces_the_committed_table(tmp_path, monkeypa
     assert summary["runs"] == len(list((COMMITTED / "rccar_runs").glob("*.json")))
     for name in ("rccar_learning_curves.png", "rccar_budget.png", "rccar_summary.json"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_paper_study_aggregate_reproduces_the_committed_note(tmp_path, monkeypatch):
+    shutil.copytree(COMMITTED / "rccar_paper_runs", tmp_path / "rccar_paper_runs")
+    monkeypatch.setattr(study_mod, "RESULTS", tmp_path)
+    study_mod.aggregate(argparse.Namespace(study="paper", work=str(tmp_path / "work"), eval_episodes=100))
+    md = (tmp_path / "rccar_paper_study.md").read_text()
+    assert md == (COMMITTED / "rccar_paper_study.md").read_text()
+    # the budget probe started from lambda = 0 is read against its K (the committed run tracks K = 0.3)
+    line = next(ln for ln in md.splitlines() if ln.startswith("- **Started from lambda = 0**"))
+    assert "TARC-5 K=0.3 lambda0=0" in line and "within 5%" in line
