@@ -18,8 +18,10 @@ the SAC updates, resets) in env steps per second, side by side in one run: the c
 revision (``--before``, checked out into a scratch folder) against this working tree, alternating,
 each in its own process on one torch thread, at equal settings (DSRL QF = 20, pi0-prefix steering
 observation, UTD 20, batch 256, a random pi0 of the study base's size); the working tree renders at
-the base's 96x96 input (``--after-render 96``; 256 to separate that effect). Per run it splits the
-time into SAC updates, env holds, env resets and pi0 passes. It writes the key ``training_loop`` of
+the base's 96x96 input (``--after-render 96``; 256 to separate that effect) and runs its default
+learner (compiled losses). Per run it splits the time into SAC updates, env holds, env resets and
+pi0 passes, and reports env steps per wall second and per CPU second of the process (the latter
+depends less on what else the shared machine runs). It writes the key ``training_loop`` of
 ``vla_speed.json`` and ``vla_speed_train.png``.
 
     python benchmarks/vla_speed.py train --before 7fe7be8 [--steps 800] [--repeats 2]
@@ -249,20 +251,24 @@ def _loop(tree: str, steps: int, render: int | None, out_json: str) -> None:
         timed(obj, name, key)
     log = TrainLogger(work / "tb", total=steps, progress=False)
     obs, ep = tr.env.reset(), tr._fresh_episodes(tr.env.num_envs)
-    while tr.decisions < 6:  # past the warm-up: every measured round updates
+    w0 = time.perf_counter()
+    while tr.decisions < 6:  # past the warm-up (and a compiled learner's compilation): every measured round updates
         obs, _ = tr._round(obs, ep, log)
+    warmup = time.perf_counter() - w0
     times.clear()
     counts.clear()
-    s0, load0, t0 = tr.env_steps, os.getloadavg()[0], time.perf_counter()
+    s0, load0, t0, c0 = tr.env_steps, os.getloadavg()[0], time.perf_counter(), time.process_time()
     while tr.env_steps - s0 < steps:
         obs, _ = tr._round(obs, ep, log)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n = tr.env_steps - s0
     log.close()
     tr.close()
     shutil.rmtree(work, ignore_errors=True)
     Path(out_json).write_text(json.dumps({
         "env_steps": n, "seconds": wall, "env_steps_per_s": n / wall, "render_size": getattr(tr.env, "image_size", 256),
+        "cpu_seconds": cpu, "env_steps_per_cpu_s": n / cpu, "warmup_seconds": warmup,
+        "compiled": bool(getattr(tr.cfg.sac, "compile", False)),
         "loadavg_start": load0, "loadavg_end": os.getloadavg()[0],
         "seconds_by_part": dict(times), "calls_by_part": dict(counts)}))
 
@@ -288,12 +294,16 @@ def run_training_loop(before: str, steps: int, repeats: int, after_render: int) 
                             str(out)], check=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             runs[label].append(json.loads(out.read_text()))
-            print(f"{label}: {runs[label][-1]['env_steps_per_s']:.2f} env steps/s", flush=True)
+            r = runs[label][-1]
+            print(f"{label}: {r['env_steps_per_s']:.2f} env steps/s ({r['env_steps_per_cpu_s']:.2f} per CPU second, "
+                  f"load {r['loadavg_start']:.1f})", flush=True)
     med = {k: statistics.median(r["env_steps_per_s"] for r in v) for k, v in runs.items()}
+    med_cpu = {k: statistics.median(r["env_steps_per_cpu_s"] for r in v) for k, v in runs.items()}
     return {"before_revision": rev, "settings": "DSRL QF=20, prefix steering observation, UTD 20, batch 256, critic mean, "
             "random pi0 of the study base's size (small), 1 env, 1 torch thread",
             "env_steps_per_run": steps, "repeats": repeats, "after_render_size": after_render, "runs": runs,
             "median_env_steps_per_s": med, "speedup": med["after"] / med["before"],
+            "median_env_steps_per_cpu_s": med_cpu, "speedup_cpu_time": med_cpu["after"] / med_cpu["before"],
             "machine": {"cpus": os.cpu_count(), "python": platform.python_version()}}
 
 
@@ -311,7 +321,8 @@ def plot_training_loop(result: dict, path: Path) -> None:
     ax1.bar(x, [r["env_steps_per_s"] for r in rows], color=["C0" if l.startswith("before") else "C2" for l in labels])
     ax1.set_xticks(x, labels, rotation=20)
     ax1.set_ylabel("env steps / s (training loop)")
-    ax1.set_title(f"before {result['before_revision']} vs after: {result['speedup']:.2f}x (median)")
+    ax1.set_title(f"before {result['before_revision']} vs after: {result['speedup']:.2f}x wall, "
+                  f"{result.get('speedup_cpu_time', float('nan')):.2f}x CPU time (medians)", fontsize=9)
     bottom = np.zeros(len(rows))
     for p in parts:
         v = np.array([1e3 * r["seconds_by_part"].get(p, 0.0) / r["env_steps"] for r in rows])
@@ -351,7 +362,8 @@ def main(argv: list[str] | None = None) -> int:
         path.write_text(json.dumps(full, indent=2))
         plot_training_loop(res, a.out / "vla_speed_train.png")
         print(f"median env steps/s: before {res['median_env_steps_per_s']['before']:.2f}, after "
-              f"{res['median_env_steps_per_s']['after']:.2f} -> {res['speedup']:.2f}x")
+              f"{res['median_env_steps_per_s']['after']:.2f} -> {res['speedup']:.2f}x (per CPU second: "
+              f"{res['speedup_cpu_time']:.2f}x)")
         return 0
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--holds", type=int, default=6, help="decisions per L (default 6)")

@@ -113,9 +113,13 @@ class SquashedNormal:
         self.std = log_std.exp()
         self.scale = torch.as_tensor(scale, dtype=mean.dtype, device=mean.device)
 
-    def rsample_dims(self, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """Reparameterised sample and its log-probability per dimension (same shape as the sample)."""
-        eps = torch.randn(self.mean.shape, generator=generator, dtype=self.mean.dtype, device=self.mean.device)
+    def rsample_dims(self, generator: torch.Generator | None = None, eps: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Reparameterised sample and its log-probability per dimension (same shape as the sample).
+
+        ``eps``: the standard-normal draw, drawn here from ``generator`` when not given (a compiled
+        learner draws it outside its graph)."""
+        if eps is None:
+            eps = torch.randn(self.mean.shape, generator=generator, dtype=self.mean.dtype, device=self.mean.device)
         u = self.mean + self.std * eps
         logp = -0.5 * eps.pow(2) - self.std.log() - 0.5 * math.log(2 * math.pi)
         # log(1 - tanh(u)^2) computed stably

@@ -44,6 +44,15 @@ class Transition:
             next_obs={k: v.to(device) for k, v in self.next_obs.items()},
         )
 
+    def split(self, size: int) -> list[Transition]:
+        """Consecutive batches of ``size`` rows (views, no copies)."""
+        parts = [self.action.split(size), self.reward.split(size), self.steps.split(size), self.terminated.split(size)]
+        obs = {k: v.split(size) for k, v in self.obs.items()}
+        next_obs = {k: v.split(size) for k, v in self.next_obs.items()}
+        return [Transition(obs={k: v[i] for k, v in obs.items()}, action=a, reward=r, steps=s, terminated=t,
+                           next_obs={k: v[i] for k, v in next_obs.items()})
+                for i, (a, r, s, t) in enumerate(zip(*parts))]
+
 
 class ReplayBuffer:
     """Fixed-capacity FIFO ring buffer of decision transitions.
@@ -118,6 +127,15 @@ class ReplayBuffer:
             raise RuntimeError("cannot sample from an empty replay buffer")
         idx = torch.randint(0, self.size, (int(batch_size),), generator=self.generator)
         return self._gather(idx)
+
+    def sample_batches(self, count: int, batch_size: int, device: torch.device | str | None = None) -> list[Transition]:
+        """``count`` uniform batches of ``batch_size`` (what ``count`` calls of :meth:`sample` return, from the
+        same generator stream), drawn and gathered at once and moved to ``device`` in one copy."""
+        if self.size == 0:
+            raise RuntimeError("cannot sample from an empty replay buffer")
+        idx = torch.randint(0, self.size, (int(count) * int(batch_size),), generator=self.generator)
+        batch = self._gather(idx)
+        return (batch if device is None else batch.to(device)).split(int(batch_size))
 
     def _gather(self, idx: Tensor) -> Transition:
         return Transition(

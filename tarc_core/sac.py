@@ -11,6 +11,9 @@ transition is priced at the cost of the update that uses it. With ``k == 1`` and
 ordinary SAC.
 
 What lives here: the :class:`SAC` learner (critic, actor and temperature updates, Polyak target).
+An update's random draws are made first, outside its loss graphs, so ``SACConfig.compile`` can run
+the critic and actor losses through ``torch.compile`` with the same code and the same generator
+stream as the eager learner (results equal up to the compiler's float reassociation).
 The networks are in :mod:`tarc_core.networks`; observation encoders and the meaning of the action
 vector belong to the caller (e.g. ``tarc_vla``), which passes an ``actor(obs) -> SquashedNormal``
 and a ``critic(obs, action) -> Q [E, B]`` module.
@@ -64,6 +67,8 @@ class SACConfig:
     warmup: int = setting(500, "decision transitions with random actions before updates (DSRL: 500)")
     replay_size: int = setting(25_000, "decision transitions kept")
     gamma: float = 0.999  # discount per env step; a decision held k steps is discounted gamma**k
+    compile: bool = setting(False, "torch.compile the critic and actor losses of a gradient step (forward and "
+                            "backward; the same updates up to float reassociation)")
 
     def __post_init__(self) -> None:
         if self.critic_reduction not in CRITIC_REDUCTIONS:
@@ -75,6 +80,8 @@ class SACConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+        if not isinstance(self.compile, bool):
+            raise ValueError(f"--compile must be true or false, got {self.compile!r}")
         for name in ("batch_size", "utd", "warmup", "replay_size"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -133,8 +140,12 @@ class SAC(nn.Module):
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=self.cfg.temperature_lr)
         self.generator = torch.Generator().manual_seed(int(seed))
         self.num_updates = 0
+        self.action_dim = int(action_dim)
         self._params = list(self.critic.parameters())
         self._target_params = list(self.target_critic.parameters())
+        # The two loss graphs of a gradient step, compiled (static shapes: one batch size) or eager: the same code.
+        compiled = (lambda f: torch.compile(f, dynamic=False)) if self.cfg.compile else (lambda f: f)
+        self._critic_loss, self._actor_loss = compiled(self.critic_loss), compiled(self.actor_loss)
 
     @property
     def alpha(self) -> Tensor:
@@ -150,26 +161,38 @@ class SAC(nn.Module):
             return qs.min(0).values
         return qs.mean(0) - self.cfg.lcb_k * qs.std(0)
 
-    def _sample(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """Action and per-group log-probabilities ``[B, G]``."""
+    def _sample(self, obs: dict[str, Tensor], eps: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Action and per-group log-probabilities ``[B, G]`` (``eps``: the standard-normal draw, else drawn)."""
         dist = self.actor(obs)
         gen = self.generator if dist.mean.device.type == "cpu" else None  # an accelerator uses its own generator
-        action, logp = dist.rsample_dims(gen)
+        action, logp = dist.rsample_dims(gen, eps)
         return action, torch.stack([logp[..., g.start:g.stop].sum(-1) for g in self.groups], dim=-1)
+
+    def _draws(self, n: int, device: torch.device) -> tuple[Tensor, Tensor | None, Tensor]:
+        """The random draws of one update, made before its losses (outside a compiled graph) in the order
+        the losses consume them: the next action's normal draw, the ``pair`` members, the actor's draw."""
+        gen = self.generator if device.type == "cpu" else None
+        next_eps = torch.randn(n, self.action_dim, generator=gen, device=device)
+        members = (torch.randperm(self.critic.num_q, generator=self.generator)[:2].to(device)
+                   if self.cfg.critic_reduction == "pair" else None)
+        return next_eps, members, torch.randn(n, self.action_dim, generator=gen, device=device)
 
     @property
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """The three Adam optimisers by name (what a checkpoint saves with lerobot's optimiser helpers)."""
         return {"actor": self.actor_opt, "critic": self.critic_opt, "temperature": self.alpha_opt}
 
-    def critic_target(self, batch: Transition, cost: float | Tensor = 0.0) -> Tensor:
+    def critic_target(self, batch: Transition, cost: float | Tensor = 0.0, next_eps: Tensor | None = None,
+                      members: Tensor | None = None) -> Tensor:
         """Semi-Markov TD target ``s (G - c) + gamma**k (1 - terminated) Q'(s', a')`` with ``a' ~ pi(s')``:
         ``batch.reward`` is the unpenalised hold return G, ``cost`` the query cost c (eq. 3), s the
-        reward scale."""
+        reward scale. ``next_eps`` / ``members``: the draws of a' and of the ``pair`` members (drawn
+        here, in that order, when not given)."""
         with torch.no_grad():
-            next_a, next_logp = self._sample(batch.next_obs)
+            next_a, next_logp = self._sample(batch.next_obs, next_eps)
             if self.cfg.critic_reduction == "pair":  # only the two chosen members are evaluated
-                members = torch.randperm(self.critic.num_q, generator=self.generator)[:2].to(next_a.device)
+                if members is None:
+                    members = torch.randperm(self.critic.num_q, generator=self.generator)[:2].to(next_a.device)
                 next_qs = self.target_critic(batch.next_obs, next_a, members)
             else:
                 next_qs = self.target_critic(batch.next_obs, next_a)
@@ -179,19 +202,39 @@ class SAC(nn.Module):
             reward = self.reward_scale * penalize(batch.reward, 1.0, cost)  # one query per decision
             return td_target(reward, batch.steps, batch.terminated, next_q, self.cfg.gamma)
 
+    def critic_loss(self, batch: Transition, cost: Tensor, next_eps: Tensor,
+                    members: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+        """Mean squared TD error over the ensemble members and the batch; also the mean Q and target."""
+        target = self.critic_target(batch, cost, next_eps, members)
+        qs = self.critic(batch.obs, batch.action)
+        return (qs - target.unsqueeze(0)).pow(2).mean(), qs.detach().mean(), target.mean()
+
+    def actor_loss(self, obs: dict[str, Tensor], eps: Tensor) -> tuple[Tensor, Tensor]:
+        """``E[sum_g alpha_g log pi_g(a|s) - Q(s, a)]`` with ``a = f(eps; s)`` (reparameterised), and the
+        per-group log-probabilities ``[B, G]``. The critic is only read (REDQ's actor, and DSRL's, use
+        the ensemble mean under ``pair``)."""
+        action, logp = self._sample(obs, eps)
+        q_all = self.critic(obs, action)
+        q_pi = q_all.mean(0) if self.cfg.critic_reduction == "pair" else self._reduce(q_all)
+        return ((self.alpha.detach() * logp).sum(-1) - q_pi).mean(), logp
+
     def update(self, batch: Transition, augment: Callable[[dict[str, Tensor]], dict[str, Tensor]] | None = None,
-               cost: float | Tensor = 0.0) -> dict[str, float]:
+               cost: float | Tensor = 0.0) -> dict[str, Tensor]:
         """One gradient step of critic, actor and temperatures (in that order), then the Polyak update.
+        Returns the step's statistics as 0-d tensors (no host synchronisation; the caller reduces them).
 
         ``cost`` is the current query cost c (fixed, or lambda); the batch is never modified.
         ``augment`` (e.g. random crop + colour jitter) is applied to ``obs`` and ``next_obs`` first;
-        actor and critic see the same augmented observation, as in DSRL.
+        actor and critic see the same augmented observation, as in DSRL. The losses are
+        :meth:`critic_loss` and :meth:`actor_loss`, compiled with ``cfg.compile``; the random draws
+        and the Adam steps stay outside them.
         """
         if augment is not None:
             batch = replace(batch, obs=augment(batch.obs), next_obs=augment(batch.next_obs))
-        target = self.critic_target(batch, cost)
-        qs = self.critic(batch.obs, batch.action)
-        critic_loss = (qs - target.unsqueeze(0)).pow(2).mean()
+        device = batch.action.device
+        next_eps, members, eps = self._draws(batch.action.shape[0], device)
+        cost = torch.as_tensor(cost, dtype=torch.float32, device=device)  # a tensor: a new lambda is not a new graph
+        critic_loss, q, target_q = self._critic_loss(batch, cost, next_eps, members)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
@@ -199,13 +242,8 @@ class SAC(nn.Module):
         with torch.no_grad():
             torch._foreach_lerp_(self._target_params, self._params, self.cfg.tau)
 
-        # Actor: maximise E[Q(s, a~pi) - sum_g alpha_g log pi_g]; the critic is only read here
-        # (REDQ's actor, and DSRL's, use the ensemble mean under "pair").
         self.critic.requires_grad_(False)
-        action, logp = self._sample(batch.obs)
-        q_all = self.critic(batch.obs, action)
-        q_pi = q_all.mean(0) if self.cfg.critic_reduction == "pair" else self._reduce(q_all)
-        actor_loss = ((self.alpha.detach() * logp).sum(-1) - q_pi).mean()
+        actor_loss, logp = self._actor_loss(batch.obs, eps)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
@@ -218,17 +256,11 @@ class SAC(nn.Module):
         self.alpha_opt.step()
         self.num_updates += 1
         alphas = self.alpha.detach()
-        info = {
-            "critic_loss": float(critic_loss.detach()),
-            "actor_loss": float(actor_loss.detach()),
-            "alpha": float(alphas[0]),
-            "entropy": float(entropy[0]),
-            "q": float(qs.detach().mean()),
-            "target_q": float(target.mean()),
-        }
+        info = {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alphas[0],
+                "entropy": entropy[0], "q": q, "target_q": target_q}
         for i, g in enumerate(self.groups[1:], start=1):
-            info[f"alpha_{g.name}"] = float(alphas[i])
-            info[f"entropy_{g.name}"] = float(entropy[i])
+            info[f"alpha_{g.name}"] = alphas[i]
+            info[f"entropy_{g.name}"] = entropy[i]
         return info
 
     # ------------------------------------------------------------------ checkpointing

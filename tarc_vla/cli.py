@@ -86,7 +86,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="continue the run in --out from its newest checkpoint (its saved settings; --steps may extend it)")
     add_flags(t.add_argument_group("SAC (defaults = DSRL's, temperatures in success units)"), SteeringSACConfig,
               "train.sac.", ("utd", "batch_size", "warmup", "replay_size", "critic_reduction", "lcb_k", "init_temperature",
-                             "target_entropy", "duration_init_temperature", "duration_target_entropy", "temperature_lr"))
+                             "target_entropy", "duration_init_temperature", "duration_target_entropy", "temperature_lr", "compile"))
 
     e = sub.add_parser("eval", help="evaluate a checkpoint (success rate, pi0 calls, chunk lengths)", formatter_class=defaults)
     add_flags(e, EvalConfig, "eval.")

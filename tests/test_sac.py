@@ -30,9 +30,10 @@ class VecCritic(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, num_q: int = 4):
         super().__init__()
         self.q = EnsembleQ(obs_dim + act_dim, (32, 32), num_q)
+        self.num_q = num_q
 
-    def forward(self, obs, action):
-        return self.q(torch.cat([obs["x"], action], -1))
+    def forward(self, obs, action, members=None):
+        return self.q(torch.cat([obs["x"], action], -1), members)
 
 
 def _batch(n: int, obs_dim: int = 3, act_dim: int = 2, seed: int = 0) -> Transition:
@@ -218,7 +219,75 @@ def test_temperature_follows_the_default_target_entropy():
 
 
 @pytest.mark.parametrize("kw, message", [(dict(critic_reduction="max"), "critic_reduction"),
-                                         (dict(gamma=1.5), "gamma"), (dict(utd=0), "utd must be a positive integer")])
+                                         (dict(gamma=1.5), "gamma"), (dict(utd=0), "utd must be a positive integer"),
+                                         (dict(compile="yes"), "--compile must be true or false, got 'yes'")])
 def test_bad_settings_are_one_line_errors(kw, message):
     with pytest.raises(ValueError, match=message):
         SACConfig(**kw)
+
+
+# ------------------------------------------------------------------ the compiled learner and batched sampling
+def test_update_draws_before_its_losses_in_the_generator_order_of_the_targets():
+    """The draws made up front (next action, pair members, actor) are the ones critic_target makes itself."""
+    def make():
+        torch.manual_seed(1)
+        return SAC(VecActor(3, 2), VecCritic(3, 2, num_q=4), action_dim=2, cfg=SACConfig(critic_reduction="pair"),
+                   seed=4)
+
+    a, b = make(), make()
+    batch = _batch(16)
+    y = a.critic_target(batch, cost=1.0)  # draws a' and then the members from the generator
+    next_eps, members, eps = b._draws(16, torch.device("cpu"))
+    torch.testing.assert_close(b.critic_target(batch, 1.0, next_eps, members), y, rtol=0, atol=0)
+    g = torch.Generator().manual_seed(4)  # and the actor's draw comes third
+    torch.randn(16, 2, generator=g), torch.randperm(4, generator=g)
+    assert torch.equal(eps, torch.randn(16, 2, generator=g))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("reduction", ["mean", "pair"])
+def test_compiled_updates_agree_with_eager_ones(reduction):
+    """Compiled losses (one graph each, no recompilation when c changes) give the eager updates up to float
+    reassociation: the same statistics to ~1e-5 and parameters within a few Adam steps' rounding."""
+    from torch._dynamo.utils import counters
+
+    def make(compiled: bool) -> SAC:
+        torch.manual_seed(2)
+        cfg = SACConfig(batch_size=32, critic_reduction=reduction, compile=compiled)
+        return SAC(VecActor(3, 2), VecCritic(3, 2, num_q=4), action_dim=2, cfg=cfg, seed=6)
+
+    torch._dynamo.reset()
+    counters.clear()
+    eager, compiled = make(False), make(True)
+    assert compiled._critic_loss is not compiled.critic_loss  # the compiled wrappers are what update runs
+    for s, cost in enumerate((20.0, 3.7, 0.0)):
+        batch = _batch(32, seed=s)
+        me, mc = eager.update(batch, cost=cost), compiled.update(batch, cost=cost)
+        assert me.keys() == mc.keys()
+        for key in me:
+            torch.testing.assert_close(mc[key], me[key], rtol=1e-4, atol=1e-5)
+        if s == 0:
+            graphs = counters["stats"]["unique_graphs"]
+    assert graphs >= 2 and counters["stats"]["unique_graphs"] == graphs  # compiled once, not per cost
+    for (name, p), q in zip(eager.state_dict().items(), compiled.state_dict().values()):
+        torch.testing.assert_close(q, p, rtol=0, atol=3 * 3e-4 * 1e-2, msg=name)  # << one Adam step (lr 3e-4)
+
+
+def test_sample_batches_are_successive_samples_drawn_at_once():
+    spec = {"x": ((3,), torch.float32)}
+
+    def filled() -> ReplayBuffer:
+        buf = ReplayBuffer(50, spec, action_dim=2, seed=9)
+        b = _batch(40)
+        buf.add(b.obs, b.action, b.reward, b.steps, b.terminated, b.next_obs)
+        return buf
+
+    one, many = filled(), filled()
+    expected = [one.sample(8) for _ in range(3)]
+    got = many.sample_batches(3, 8, device="cpu")
+    assert len(got) == 3
+    for e, g in zip(expected, got):
+        assert torch.equal(e.obs["x"], g.obs["x"]) and torch.equal(e.next_obs["x"], g.next_obs["x"])
+        assert torch.equal(e.action, g.action) and torch.equal(e.reward, g.reward)
+        assert torch.equal(e.steps, g.steps) and torch.equal(e.terminated, g.terminated)
+    assert torch.equal(one.generator.get_state(), many.generator.get_state())  # the stream goes on alike

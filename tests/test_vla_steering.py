@@ -85,6 +85,7 @@ def test_chunk_length_head_has_its_own_temperature_and_target():
     With one shared temperature they could only move together."""
     pol = _policy()
     cfg = TrainConfig(policy=pol.config)
+    cfg.sac.compile = False  # eager: the compiled path has its own test (tests/test_sac.py)
     groups = entropy_groups(cfg)
     assert [g.name for g in groups] == ["noise", "length"] and groups[1].start == 32 and groups[1].stop == 33
     assert math.isclose(groups[0].target, -16.0) and math.isclose(groups[1].target, cfg.sac.duration_target_entropy)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from tarc_core.sac import SACConfig
 from tarc_core.smdp import decision_rewards, penalize
 from tarc_core.settings import from_dict, to_dict
 from tarc_vla.training.config import TrainConfig
@@ -89,10 +90,11 @@ def backbone():
 
 
 def _cfg(out, policy=None, sac=None, budget=None, **kw) -> TrainConfig:
-    """A short run: the nested settings are merged over these defaults and built like the CLI builds them."""
+    """A short run: the nested settings are merged over these defaults and built like the CLI builds them
+    (eager updates: a few of them do not pay for a compilation; tests/test_sac.py checks the compiled ones)."""
     data = {"steps": 20, "eval_every": 20, "eval_episodes": 2, "envs": 2, "seed": 0, "out": str(out), **kw}
     data["policy"] = {"base": "tiny", "device": "cpu", "l_min": 5, "l_max": 15, **(policy or {})}
-    data["sac"] = {"utd": 1, "batch_size": 8, "warmup": 4, "replay_size": 64, **(sac or {})}
+    data["sac"] = {"utd": 1, "batch_size": 8, "warmup": 4, "replay_size": 64, "compile": False, **(sac or {})}
     data["budget"] = budget or {}
     return from_dict(TrainConfig, data)
 
@@ -104,9 +106,11 @@ def test_config_round_trips_and_validates_in_one_place(tmp_path):
     again = from_dict(TrainConfig, json.loads(json.dumps(to_dict(cfg))))
     assert again == cfg and to_dict(again) == to_dict(cfg)
     assert _cfg(tmp_path).budget.cost == 20.0 and _cfg(tmp_path).mode == "soft"  # the paper's c
+    assert TrainConfig().sac.compile and not SACConfig().compile  # the steering learner compiles; the core's default is eager
     for bad, message in ((dict(policy={"l_min": 16}), "--l-min 16 is larger than --l-max 15"),
                          (dict(budget={"k": 0.0}), "budget K must be in (0, 1]"),
                          (dict(sac={"utd": 0}), "utd must be a positive integer"),
+                         (dict(sac={"compile": "maybe"}), "Couldn't parse 'maybe' into a bool"),
                          (dict(policy={"fixed_length": 10}, budget={"k": 0.1}), "cannot be combined with --qf"),
                          (dict(task=90), "task id 90 is not in libero_90")):
         with pytest.raises(ValueError, match=re.escape(message)):
@@ -326,3 +330,19 @@ def test_evaluation_samples_the_actor_repeatably_and_records_both_modes(env, bac
         rec = tr._evaluate(path, log)
     assert rec["deterministic"] is False and rec["deterministic_eval"]["deterministic"] is True
     assert json.loads((path / "eval_info.json").read_text())["deterministic_eval"]["base_noise"] == "zero"
+
+
+def test_the_policy_metadata_records_the_rendered_camera_size(backbone, tmp_path):
+    """A run rendering at 64 x 64 saves a policy whose lerobot input features say 64 x 64, not lerobot's 256."""
+    from lerobot.configs import FeatureType
+
+    from tarc_vla.env.libero_env import LiberoVecEnv
+
+    small = LiberoVecEnv("libero_90", 57, num_envs=1, seed=0, image_size=64)
+    try:
+        t = Trainer(_cfg(tmp_path / "r", envs=1), env=small, backbone=backbone)
+        cams = {k: f.shape for k, f in t.policy.config.input_features.items() if f.type is FeatureType.VISUAL}
+        assert cams and all(shape == (3, 64, 64) for shape in cams.values()), cams
+        t.close()
+    finally:
+        small.close()

@@ -40,13 +40,21 @@ def resolve_device(device: str | None) -> str:
     return device
 
 
-def _libero_inputs() -> dict[str, PolicyFeature]:
-    """lerobot's LIBERO observation after its env processor: two 256x256 cameras and the 8-D state."""
+def _libero_inputs(size: int = 256) -> dict[str, PolicyFeature]:
+    """lerobot's LIBERO observation after its env processor: two ``size`` x ``size`` cameras (lerobot's
+    default 256) and the 8-D state."""
     return {
-        f"{OBS_IMAGES}.image": PolicyFeature(type=FeatureType.VISUAL, shape=(3, 256, 256)),
-        f"{OBS_IMAGES}.image2": PolicyFeature(type=FeatureType.VISUAL, shape=(3, 256, 256)),
+        f"{OBS_IMAGES}.image": PolicyFeature(type=FeatureType.VISUAL, shape=(3, size, size)),
+        f"{OBS_IMAGES}.image2": PolicyFeature(type=FeatureType.VISUAL, shape=(3, size, size)),
         OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(8,)),
     }
+
+
+def with_image_size(features: dict[str, PolicyFeature], size: int) -> dict[str, PolicyFeature]:
+    """``features`` with every camera at ``size`` x ``size`` (what the env renders, e.g. a 96 x 96 base's
+    resolution), so a saved policy's metadata says what it was trained on."""
+    return {k: PolicyFeature(type=f.type, shape=(f.shape[0], size, size)) if f.type is FeatureType.VISUAL else f
+            for k, f in features.items()}
 
 
 @PreTrainedConfig.register_subclass("tarc")

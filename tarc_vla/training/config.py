@@ -52,12 +52,17 @@ class SteeringSACConfig(SACConfig):
     after 10k updates (temperature 0.12 in DSRL units); 0.002 starts where DSRL's temperature was
     after ~10k updates, so the policy can commit within a 50k-step run (chosen from those numbers,
     not tuned). The chunk-length head has its own temperature (same start) and target (-0.5 nat,
-    DSRL's -1/2 per dim). Warm-up 500 decisions, UTD 20 and the ensemble mean are DSRL's values."""
+    DSRL's -1/2 per dim). Warm-up 500 decisions, UTD 20 and the ensemble mean are DSRL's values.
+    The losses are compiled (``compile``): a run makes one update per env step, so the one-off
+    compilation pays for itself within a few thousand steps; the updates are the same up to float
+    reassociation."""
 
     init_temperature: float = setting(0.002, "initial temperature of the noise dims (success units; DSRL's 1.0 "
                                       "per-query is ~0.02 here)")
     duration_init_temperature: float = setting(0.002, "initial temperature of the chunk-length dim (its own entropy "
                                                "control)")
+    compile: bool = setting(True, "torch.compile the critic and actor losses of a gradient step (about a minute once "
+                            "per process, then faster updates; the same updates up to float reassociation)")
 
 
 @dataclass

@@ -49,6 +49,7 @@ from tarc_core.logger import TrainLogger
 from tarc_core.replay import ReplayBuffer
 from tarc_core.sac import SAC, EntropyGroup
 from tarc_core.smdp import decision_query_ratio, decision_rewards, penalize
+from tarc_vla.policy.configuration_tarc import with_image_size
 from tarc_vla.policy.modeling_tarc import TarcPolicy, augment_images, steering_obs_spec, steering_observation
 from tarc_vla.policy.processor_tarc import make_tarc_pre_post_processors
 from tarc_core.settings import resume_config, to_dict
@@ -131,6 +132,7 @@ class Trainer:
         self._eval_env_args = (cfg.suite, cfg.task, cfg.eval_envs, cfg.seed + 1_000)
 
         pc.prefix_dim = self.backbone.feature_dim
+        pc.input_features = with_image_size(pc.input_features, getattr(self.env, "image_size", self.render_size))
         self.policy = TarcPolicy(pc).to(self.device)
         self.policy.attach_backbone(self.backbone)
         if cfg.critic_start != 0.0:  # success units: the untrained critic predicts the value of failing
@@ -240,14 +242,14 @@ class Trainer:
             self.cost = self.dual.update(ratio)
             log.scalars({"query_ratio": float(ratio), "lambda": self.cost}, self.env_steps, prefix="dual")
 
-        metrics: dict[str, list[float]] = collections.defaultdict(list)
+        metrics: dict[str, list[torch.Tensor]] = collections.defaultdict(list)
         if self.replay.total_added >= cfg.sac.warmup:
             aug = (lambda o: augment_images(o, self.augment_gen)) if self.policy_cfg.encoder == "cnn" else None
-            for _ in range(cfg.sac.utd * n):
-                batch = self.replay.sample(cfg.sac.batch_size).to(self.device)
+            # the round's minibatches in one draw and one copy (the replay does not change within the round)
+            for batch in self.replay.sample_batches(cfg.sac.utd * n, cfg.sac.batch_size, self.device):
                 for key, v in self.sac.update(batch, augment=aug, cost=self.cost).items():
                     metrics[key].append(v)
-        log.scalars({key: float(np.mean(v)) for key, v in metrics.items()}, self.env_steps, prefix="sac")
+        log.scalars({key: float(torch.stack(v).double().mean()) for key, v in metrics.items()}, self.env_steps, prefix="sac")
 
         done = np.flatnonzero(res.terminated | res.truncated)
         for i in done:
