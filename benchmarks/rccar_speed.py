@@ -258,20 +258,24 @@ def theirs_decisions_per_s(jax_python: str, checkout: str, variant: str, envs: i
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int, threads: int) -> dict[str, Any]:
-    """Ours and theirs, alternating ``rounds`` times per configuration; the best of each is kept."""
+def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int, threads: int,
+           our_threads: int | None = None) -> dict[str, Any]:
+    """Ours and theirs, alternating ``rounds`` times per configuration; the best of each is kept. Both run on
+    the same ``threads`` cores; ``our_threads`` (default ``threads``) is how many threads ours uses on them (on
+    a busy machine torch's OpenMP threads wait for each other at every op, so one thread can be faster)."""
+    our_threads = threads if our_threads is None else our_threads
     cores = sorted(os.sched_getaffinity(0))[:threads]
     os.sched_setaffinity(0, cores)
     have_jax = bool(jax_python and checkout and Path(checkout).expanduser().is_dir())
     if not have_jax:
         print("vs-jax: no --jax-python / --checkout of the authors' code given (or not found): timing ours only")
-    out: dict[str, Any] = {"cores": cores, "threads": threads, "training_steps_per_timing": steps, "rounds": rounds,
+    out: dict[str, Any] = {"cores": cores, "threads": threads, "our_threads": our_threads, "training_steps_per_timing": steps, "rounds": rounds,
                            "load_average_before": os.getloadavg(), "configs": {}}
     for variant, envs in VS_JAX_CONFIGS:
         key = f"{variant}_{envs}"
         ours, theirs = [], []
         for _ in range(rounds):
-            ours.append(ours_decisions_per_s(variant, envs, steps, threads))
+            ours.append(ours_decisions_per_s(variant, envs, steps, our_threads))
             if have_jax:
                 theirs.append(theirs_decisions_per_s(jax_python, str(Path(checkout).expanduser()), variant, envs,
                                                      steps, cores))
@@ -316,11 +320,16 @@ def main(argv: list[str] | None = None) -> None:
     v.add_argument("--steps", type=int, default=2, help="training steps per timing (default: 2)")
     v.add_argument("--rounds", type=int, default=2, help="alternating timings per side and configuration")
     v.add_argument("--threads", type=int, default=2, help="cores both sides are pinned to (default: 2)")
+    v.add_argument("--our-threads", type=int, default=None,
+                   help="torch threads of our half on those cores (default: --threads)")
     args = p.parse_args(argv)
     if args.cmd == "vs-jax":
         if args.steps < 1 or args.rounds < 1 or args.threads < 1:
             p.error("--steps, --rounds and --threads must be >= 1")
-        _merge("ppo_vs_jax", vs_jax(args.jax_python, args.checkout, args.steps, args.rounds, args.threads))
+        if args.our_threads is not None and not 1 <= args.our_threads <= args.threads:
+            p.error(f"--our-threads must be in 1..{args.threads} (--threads), got {args.our_threads}")
+        _merge("ppo_vs_jax", vs_jax(args.jax_python, args.checkout, args.steps, args.rounds, args.threads,
+                                    args.our_threads))
         return
     if args.cmd == "sim":
         if args.envs < 1 or args.steps < 1 or args.threads < 1:

@@ -56,6 +56,19 @@ def test_domain_randomisation_stays_in_range():
         assert lo <= v <= hi, k
 
 
+@pytest.mark.parametrize("ranges", [task.DR_RANGES, None])
+def test_param_table_is_the_per_parameter_map(ranges):
+    # one [n, P] table, column j = lo + (hi - lo) u_j of the j-th parameter, exactly as computed per name
+    u = torch.rand(257, task.NUM_PARAM_UNIFORMS, generator=torch.Generator().manual_seed(2))
+    table = task.param_table_from_uniforms(u, ranges)
+    assert table.shape == (257, len(sim.PARAM_NAMES)) and table.dtype == u.dtype
+    for j, (k, v) in enumerate(sim.DEFAULT_PARAMS.items()):
+        lo, hi = (v, v) if ranges is None else ranges[k]
+        expected = lo + (hi - lo) * u[:, j] if hi > lo else torch.full_like(u[:, j], lo)
+        assert torch.equal(table[:, j], expected), k
+    assert list(task.params_from_uniforms(u, ranges)) == list(sim.PARAM_NAMES)
+
+
 def test_starts_in_range():
     g = torch.Generator().manual_seed(1)
     for dist in (task.TRAIN_STARTS, task.EVAL_STARTS):

@@ -118,9 +118,9 @@ _COMPILED: dict[str, Any] = {}
 def compiled_advance():
     """:func:`_advance` (dynamics, reward, delay line, observation, counters) fused by ``torch.compile`` into a
     few loops over the cars, specialised to the batch size (static shapes give the fastest kernels;
-    a new N compiles once more)."""
+    a new N compiles once more; one thread, vectorised: ``sim.COMPILE_OPTIONS``)."""
     if "advance" not in _COMPILED:
-        _COMPILED["advance"] = torch.compile(_advance, dynamic=False)
+        _COMPILED["advance"] = torch.compile(_advance, dynamic=False, options=sim.COMPILE_OPTIONS)
     return _COMPILED["advance"]
 
 
@@ -147,8 +147,9 @@ class RCCarVecEnv:
         n, dt, dev = self.num_envs, self.dtype, self.device
         self.state = torch.zeros(n, 6, dtype=dt, device=dev)
         self.history = torch.zeros(n, self.delay, ACTION_DIM, dtype=dt, device=dev)
-        self.params = sim.as_param_tensors(None, n, dt, dev)
-        self.params = {k: v.clone() for k, v in self.params.items()}
+        # one [N, P] table (resets write a row per env in one op); the sim reads its columns by name
+        self._param_table = torch.stack(list(sim.as_param_tensors(None, n, dt, dev).values()), dim=-1)
+        self.params = dict(zip(sim.PARAM_NAMES, self._param_table.unbind(-1)))
         self.t = torch.zeros(n, dtype=torch.long, device=dev)
         self.episode = torch.zeros(n, dtype=torch.long, device=dev)  # episodes started per env
         self.last_applied = torch.zeros(n, ACTION_DIM, dtype=dt, device=dev)
@@ -166,8 +167,7 @@ class RCCarVecEnv:
         u = rng.uniforms(keys, task.NUM_START_UNIFORMS + task.NUM_PARAM_UNIFORMS, self.dtype)
         self.state[idx] = task.starts_from_uniforms(u[:, : task.NUM_START_UNIFORMS], self.start_distribution)
         ranges = task.DR_RANGES if self.config.domain_randomization else None
-        for k, v in task.params_from_uniforms(u[:, task.NUM_START_UNIFORMS :], ranges).items():
-            self.params[k][idx] = v
+        self._param_table[idx] = task.param_table_from_uniforms(u[:, task.NUM_START_UNIFORMS :], ranges)
         self.episode[idx] += 1
         self.history[idx] = 0.0
         self.t[idx] = 0
@@ -228,7 +228,7 @@ class RCCarVecEnv:
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         self.state, self.history, self.t = sd["state"].clone(), sd["history"].clone(), sd["t"].clone()
-        self.params = {k: v.clone() for k, v in sd["params"].items()}
+        self._param_table.copy_(torch.stack([sd["params"][k] for k in sim.PARAM_NAMES], dim=-1))
         self.last_applied, self.travel = sd["last_applied"].clone(), sd["travel"].clone()
         self.seed, self.episode = int(sd["seed"]), sd["episode"].clone()
         self._needs_reset = bool(sd["needs_reset"])

@@ -36,6 +36,7 @@ __all__ = [
     "rk_substep",
     "step",
     "compiled_substep",
+    "COMPILE_OPTIONS",
 ]
 
 DT: float = 1.0 / 30.0
@@ -185,12 +186,19 @@ def _substep(x: State, delta: Tensor, d: Tensor, p: Mapping[str, Tensor], h: flo
 
 _COMPILED: dict[str, object] = {}
 
+COMPILE_OPTIONS: dict[str, object] = {"cpp.threads": 1, "cpp.enable_tiling_heuristics": False}
+"""Inductor settings for the compiled simulator on the CPU: one thread (a step of a few thousand cars is
+too short to split: the OpenMP barriers between its loops cost more than they save, and on a busy machine
+they spin for milliseconds) and vectorised loops even though the state's [N, 6] columns are strided
+(the tiling heuristic would fall back to scalar libm calls, 3x slower here; the vector transcendental
+functions differ from libm's by at most 1 ulp)."""
+
 
 def compiled_substep():
     """:func:`rk_substep` fused into one loop over the cars by ``torch.compile`` (dynamic batch size,
     so one compilation serves every N; compiled on first use, a few seconds to a minute)."""
     if "substep" not in _COMPILED:
-        _COMPILED["substep"] = torch.compile(_substep, dynamic=True)
+        _COMPILED["substep"] = torch.compile(_substep, dynamic=True, options=COMPILE_OPTIONS)
     return _COMPILED["substep"]
 
 

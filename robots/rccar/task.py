@@ -38,6 +38,7 @@ __all__ = [
     "in_safety_box",
     "NUM_PARAM_UNIFORMS",
     "NUM_START_UNIFORMS",
+    "param_table_from_uniforms",
     "params_from_uniforms",
     "starts_from_uniforms",
     "sample_params",
@@ -124,15 +125,20 @@ NUM_START_UNIFORMS: int = 9
 """Uniform draws one start state consumes (3 for the pose, 2 x 3 for Box-Muller velocities)."""
 
 
+def param_table_from_uniforms(u: Tensor, ranges: dict[str, tuple[float, float]] | None = DR_RANGES) -> Tensor:
+    """Map uniforms ``u`` [n, NUM_PARAM_UNIFORMS] in (0, 1) to parameter sets as one table [n, P], column j
+    the j-th name of ``DEFAULT_PARAMS``, uniform on ``ranges`` (``None``: the nominal car for all);
+    parameters missing from ``ranges`` keep their default. ``lo + (hi - lo) u`` in ``u``'s dtype, one
+    operation for all columns (a fixed parameter, hi = lo, gives lo exactly)."""
+    bounds = [(v, v) if ranges is None else ranges.get(k, (v, v)) for k, v in DEFAULT_PARAMS.items()]
+    lo = torch.tensor([b[0] for b in bounds], dtype=u.dtype, device=u.device)
+    width = torch.tensor([max(b[1] - b[0], 0.0) for b in bounds], dtype=u.dtype, device=u.device)
+    return lo + width * u
+
+
 def params_from_uniforms(u: Tensor, ranges: dict[str, tuple[float, float]] | None = DR_RANGES) -> dict[str, Tensor]:
-    """Map uniforms ``u`` [n, NUM_PARAM_UNIFORMS] in (0, 1) to parameter sets (dict of [n] tensors),
-    uniform on ``ranges`` (``None``: the nominal car for all); parameters missing from ``ranges``
-    keep their default."""
-    out = {}
-    for j, (k, v) in enumerate(DEFAULT_PARAMS.items()):
-        lo, hi = (v, v) if ranges is None else ranges.get(k, (v, v))
-        out[k] = lo + (hi - lo) * u[:, j] if hi > lo else torch.full_like(u[:, j], lo)
-    return out
+    """:func:`param_table_from_uniforms` as a dict of [n] tensors (one per parameter name)."""
+    return dict(zip(DEFAULT_PARAMS, param_table_from_uniforms(u, ranges).unbind(-1)))
 
 
 def sample_params(

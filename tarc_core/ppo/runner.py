@@ -155,7 +155,11 @@ class PPORunner:
         if pol.critic_norm is not None:
             pol.critic_norm.update(storage.data["critic_obs"])
         if self._step is None:
-            self._step = (torch.compile(self._minibatch_step, dynamic=False)  # static kernels per final_index size
+            # static kernels per final_index size; the thread count is named so that it is part of Inductor's
+            # cache key (by default a kernel compiled for 2 OpenMP threads is reused by a 1-thread process,
+            # whose loops then wait at every barrier)
+            self._step = (torch.compile(self._minibatch_step, dynamic=False,
+                                        options={"cpp.threads": torch.get_num_threads()})
                           if cfg.compile_update else self._minibatch_step)
         sums = torch.zeros(len(LOSS_KEYS), dtype=torch.float64, device=self.device)
         n_grad = 0
