@@ -376,13 +376,17 @@ def _reading_rates(s: dict[str, Any]) -> list[str]:
                      f"eq. 1 holds with slack) instead of tracking it: over ~{n_it} dual updates lambda falls (to 0 for "
                      f"K >= 0.6); {reason}." + ("" if tracked else " The paper's tracking (within 5%, shown on the Go1) "
                                                "needs a task whose reward pays for querying more than K."))
-    for r in (r for r in s.get("probes", []) if r["K"] is not None and r["c"] == 0):
-        err = abs(r["train_ratio"] - r["K"]) / r["K"]
-        lines.append(f"- **Started from lambda = 0** ({r['method']}): the realised ratio is {r['train_ratio']:.3f} in training "
-                     f"({100 * err:.1f}% from K, {'within' if err <= 0.05 else 'outside'} 5%) and {r['eval_ratio']:.3f} in "
-                     f"evaluation, final lambda {r['final_cost']:.3f}. From the default lambda = 0.1 the first iterations "
-                     "push the policy to its longest hold and the weak pull of the task reward does not bring it back "
-                     "within the budget; from 0 the ratio comes down to K from above and dual ascent holds it there.")
+    started = [r for r in s.get("probes", []) if r["K"] is not None and r["c"] == 0]
+    if started:
+        runs = []
+        for r in started:
+            err = abs(r["train_ratio"] - r["K"]) / r["K"]
+            runs.append(f"{r['method']}: realised ratio {r['train_ratio']:.3f} in training ({100 * err:.1f}% from K, "
+                        f"{'within' if err <= 0.05 else 'outside'} 5%), {r['eval_ratio']:.3f} in evaluation, final lambda "
+                        f"{r['final_cost']:.3f}")
+        lines.append(f"- **Started from lambda = 0** ({'; '.join(runs)}). From the default lambda = 0.1 the first "
+                     "iterations push the policy to its longest hold and the weak pull of the task reward does not bring "
+                     "it back within the budget; from 0 the ratio comes down to K from above and dual ascent holds it there.")
     tr = {m: v for m, v in st["throttle_travel_ratio_vs_ppo30"].items() if m.startswith("TARC")}
     if tr and max(tr.values()) < 0.5:
         lines.append("- **Throttle travel.** The TARC policies hold each action for several steps and modulate the throttle "

@@ -123,10 +123,7 @@ class ReplayBuffer:
 
     def sample(self, batch_size: int) -> Transition:
         """Uniform sample with replacement of ``batch_size`` decisions."""
-        if self.size == 0:
-            raise RuntimeError("cannot sample from an empty replay buffer")
-        idx = torch.randint(0, self.size, (int(batch_size),), generator=self.generator)
-        return self._gather(idx)
+        return self.sample_batches(1, batch_size)[0]
 
     def sample_batches(self, count: int, batch_size: int, device: torch.device | str | None = None) -> list[Transition]:
         """``count`` uniform batches of ``batch_size`` (what ``count`` calls of :meth:`sample` return, from the

@@ -43,6 +43,15 @@ def _record(method: str, seed: int, successes: list[int], lengths: list[int]) ->
             "train": {"wall_time_s": 60.0 * (seed + 1), "final_cost": 20.0 + seed}, "checkpoints": cps}
 
 
+def _evaluate_both_ways(rec: dict) -> None:
+    """Give every checkpoint of ``rec`` a sampled evaluation (tanh-tiled noise) and a deterministic one
+    (zero noise, 6 of 10 successes), as the trainer records them."""
+    for cp in rec["checkpoints"]:
+        cp.update(deterministic=False, base_noise="tanh-tiled")
+        cp["deterministic_eval"] = {**_evaluation(cp["env_steps"], [_episode(j < 6, [20] * 3) for j in range(10)]),
+                                    "deterministic": True, "base_noise": "zero"}
+
+
 @pytest.fixture
 def results(tmp_path, monkeypatch):
     monkeypatch.setattr(vla_study, "RESULTS", tmp_path)
@@ -208,10 +217,7 @@ def test_both_evaluations_and_the_base_under_the_same_noise_reach_the_table(resu
     each evaluation's noise (from its base-eval files) in the table; older records simply lack them."""
     for seed in range(2):
         rec = _record("DSRL QF=20", seed, [3, 4 + seed], [20] * 3)
-        for cp in rec["checkpoints"]:
-            cp.update(deterministic=False, base_noise="tanh-tiled")
-            cp["deterministic_eval"] = {**_evaluation(cp["env_steps"], [_episode(j < 6, [20] * 3) for j in range(10)]),
-                                        "deterministic": True, "base_noise": "zero"}
+        _evaluate_both_ways(rec)
         rec["base"]["success_rate_by_noise"] = {"iid": 0.3, "tanh-tiled": 0.2, "zero": 0.45}
         vla_study.write_json(vla_study.RUNS / f"{rec['name']}.json", rec)
     rec = _record("DSRL QF=32", 0, [3, 3], [32] * 3)  # an older record: one evaluation, no base by noise
@@ -231,10 +237,7 @@ def test_the_base_is_read_under_the_actors_initial_std(results):
     rec = _record("DSRL QF=20", 0, [3, 4], [20] * 3)
     c = rec["config"]  # a nested record, as the study writes them now
     rec["config"] = {**c, "policy": {"encoder": "prefix", "noise_shape": "tiled", "l_min": 5, "l_max": 50, "init_std": 0.5}}
-    for cp in rec["checkpoints"]:
-        cp.update(deterministic=False, base_noise="tanh-tiled")
-        cp["deterministic_eval"] = {**_evaluation(cp["env_steps"], [_episode(j < 6, [20] * 3) for j in range(10)]),
-                                    "deterministic": True, "base_noise": "zero"}
+    _evaluate_both_ways(rec)
     rec["base"]["success_rate_by_noise"] = {"tanh-tiled": 0.07, "tanh-tiled_std0.5": 0.13, "zero": 0.2}
     vla_study.write_json(vla_study.RUNS / f"{rec['name']}.json", rec)
     q20 = vla_study.aggregate(None)["table"]["DSRL QF=20"]
