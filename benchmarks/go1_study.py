@@ -52,9 +52,12 @@ MAIN = (("PPO-50Hz", dict(variant="fixed", rate=50.0)), ("PPO-20Hz", dict(varian
         ("TARC-4", dict(variant="tarc", max_hold=4, cost=COST)))
 BUDGETS = (0.3, 0.4, 0.6, 0.7)
 BUDGET_HOLD = 4
-PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)),)
+PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)),
+          *((f"TARC-4_K{k:g}_l{COST:g}", f"TARC-4 K={k:g} lambda0={COST:g}", dict(variant="tarc", max_hold=4, budget=k,
+                                                                                 lambda0=COST)) for k in (0.3, 0.4)))
 """Targeted seed-0 runs on the TARC-4 collapse: without the query cost, does TARC-4 learn to stand and walk
-as PPO-50Hz does at the same budget (then the cost, not the hold, makes it fall)?"""
+as PPO-50Hz does at the same budget (then the cost, not the hold, makes it fall)? And two budgets started
+from lambda = c = 0.005 instead of the default 0."""
 EVAL_EPISODES = 32
 PAPER = {"tarc_queries_per_1000": 365, "tarc_vs_ppo50_delta": -0.45, "tarc_vs_ppo20_delta": 1.93,
          "tarc_seed_rewards": (29.7, 30.6), "ppo20_seed_rewards": (21.5, 31.7)}
@@ -77,7 +80,7 @@ def plan() -> list[Run]:
     """Every run, in the order they are started (module docstring)."""
     main = [Run(f"{m}_s{s}", m, "main", s, {**kw, "seed": s}) for s in SEEDS for m, kw in MAIN]
     budget = [Run(f"TARC-{BUDGET_HOLD}_K{k:g}_s0", f"TARC-{BUDGET_HOLD} K={k:g}", "budget", 0,
-                  dict(variant="tarc", max_hold=BUDGET_HOLD, cost=COST, budget=k, seed=0)) for k in BUDGETS]
+                  dict(variant="tarc", max_hold=BUDGET_HOLD, budget=k, seed=0)) for k in BUDGETS]
     probe = [Run(f"{name}_s0", method, "probe", 0, {**kw, "seed": 0}) for name, method, kw in PROBES]
     return main[:len(MAIN)] + budget + probe + main[len(MAIN):]
 

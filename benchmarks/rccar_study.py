@@ -59,14 +59,14 @@ BUDGET_HOLD = 5
 COSTS = (0.01, 0.03, 0.3, 1.0)
 COST_HOLD = 4
 PROBES = (("TARC-5_c0", "TARC-5 c=0", dict(variant="tarc", max_hold=5, cost=0.0)),
-          ("TARC-5_K0.3_l0", "TARC-5 K=0.3 lambda0=0", dict(variant="tarc", max_hold=5, budget=0.3, cost=0.0)),
-          ("TARC-5_K0.4_l0", "TARC-5 K=0.4 lambda0=0", dict(variant="tarc", max_hold=5, budget=0.4, cost=0.0)),
+          *((f"TARC-5_K{k:g}_l0.1", f"TARC-5 K={k:g} lambda0=0.1", dict(variant="tarc", max_hold=5, budget=k,
+                                                                           lambda0=0.1)) for k in BUDGETS),
           ("TARC-10_c0", "TARC-10 c=0", dict(variant="tarc", max_hold=10, cost=0.0)),
           ("TARC-10_K0.15", "TARC-10 K=0.15", dict(variant="tarc", max_hold=10, budget=0.15)))
 """Targeted runs on whether the budget can bind: the query ratio the task reward alone chooses (c = 0); the
-budgets below it started from lambda = 0 instead of the default 0.1 (does the policy then approach K from above
-and track it, where from lambda = 0.1 it overshoots to long holds and stays there once lambda reaches 0?); and
-a budget below TARC-10's free ratio (K = 0.15)."""
+budget sweep started from lambda = 0.1 instead of the default 0 (from there the first updates push the policy to
+its longest hold, and once lambda is 0 the task reward's weak pull does not bring it back up to K); and a budget
+below TARC-10's free ratio (K = 0.15)."""
 MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
            "TARC-9": "PPO-7.5Hz"}
 """Matched fixed rates: the paper pairs TARC-4 with 10 Hz and TARC-5 with 7.5 Hz (appendix C); TARC-10
@@ -271,6 +271,7 @@ def aggregate(args) -> dict[str, Any]:
                          "control_frequency_hz": r["eval"]["control_frequency_hz"]} for r in cost_runs + main_c],
                        key=lambda x: x["c"])
     probe_rows = [{"method": r["method"], "c": r["config"]["cost"], "K": r["config"]["budget"],
+                   "lambda0": r["config"].get("lambda0", 0.0),
                    "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
                    "eval_ratio": r["eval"]["discounted_query_ratio"], "final_cost": r["train"]["curve"][-1]["cost"],
                    "control_frequency_hz": r["eval"]["control_frequency_hz"],
@@ -370,23 +371,22 @@ def _reading_rates(s: dict[str, Any]) -> list[str]:
                   + ("below every K of the sweep, so none of them can bind" if free["train_ratio"] < min(r["K"] for r in b)
                      else "so the budgets below it should bind") if free else
                   "a policy that gains nothing from querying more often keeps its ratio near the longest hold's")
-        tracked = any(r["K"] is not None and r["c"] == 0 and abs(r["train_ratio"] - r["K"]) <= 0.05 * r["K"]
-                      for r in s.get("probes", []))
+        tracked = any(r["within_5pct"] for r in b)
         lines.append(f"- **Hard constraint.** In every budget run the realised ratio stays below K (the inequality of "
                      f"eq. 1 holds with slack) instead of tracking it: over ~{n_it} dual updates lambda falls (to 0 for "
                      f"K >= 0.6); {reason}." + ("" if tracked else " The paper's tracking (within 5%, shown on the Go1) "
                                                "needs a task whose reward pays for querying more than K."))
-    started = [r for r in s.get("probes", []) if r["K"] is not None and r["c"] == 0]
+    started = [r for r in s.get("probes", []) if r["K"] is not None and r["lambda0"] > 0]
     if started:
         runs = []
         for r in started:
             err = abs(r["train_ratio"] - r["K"]) / r["K"]
-            runs.append(f"{r['method']}: realised ratio {r['train_ratio']:.3f} in training ({100 * err:.1f}% from K, "
-                        f"{'within' if err <= 0.05 else 'outside'} 5%), {r['eval_ratio']:.3f} in evaluation, final lambda "
-                        f"{r['final_cost']:.3f}")
-        lines.append(f"- **Started from lambda = 0** ({'; '.join(runs)}). From the default lambda = 0.1 the first "
-                     "iterations push the policy to its longest hold and the weak pull of the task reward does not bring "
-                     "it back within the budget; from 0 the ratio comes down to K from above and dual ascent holds it there.")
+            runs.append(f"K = {r['K']:g}: {r['train_ratio']:.3f} ({100 * err:.1f}% from K)")
+        lines.append(f"- **Started from lambda = {started[0]['lambda0']:g}** instead of 0, the same budgets realise "
+                     f"{'; '.join(runs)} in training. From there the first iterations push the policy to its longest "
+                     "hold, lambda soon reaches 0, and the weak pull of the task reward does not bring the ratio back "
+                     "up to K; from lambda = 0 the ratio comes down to K from the free policy's and dual ascent holds "
+                     "it there.")
     tr = {m: v for m, v in st["throttle_travel_ratio_vs_ppo30"].items() if m.startswith("TARC")}
     if tr and max(tr.values()) < 0.5:
         lines.append("- **Throttle travel.** The TARC policies hold each action for several steps and modulate the throttle "

@@ -39,7 +39,8 @@ def test_ppo_preset_is_playgrounds_and_scales_with_the_envs():
     fixed = make_ppo_config(Go1TrainConfig(variant="fixed", rate=20))
     assert fixed.cost == 0.0 and fixed.budget is None  # every decision of a fixed rate is a query
     budget = make_ppo_config(Go1TrainConfig(budget=0.4, seed=3, device="cpu"))
-    assert (budget.budget, budget.cost, budget.seed, budget.device) == (0.4, 0.005, 3, "cpu")
+    assert (budget.budget, budget.cost, budget.dual_init, budget.seed, budget.device) == (0.4, 0.005, 0.0, 3, "cpu")
+    assert make_ppo_config(Go1TrainConfig(budget=0.4, lambda0=0.01)).dual_init == 0.01
 
 
 def test_labels_and_holds():

@@ -116,7 +116,7 @@ def test_joint_log_prob_and_entropy_of_both_heads():
 
 
 def test_dual_ascent_sets_the_cost_of_the_next_batch():
-    cfg = _small_cfg(budget=0.1, cost=0.0, dual_lr=0.5)
+    cfg = _small_cfg(budget=0.1, cost=0.3, dual_lr=0.5)  # the soft cost plays no part with a budget
     env = _env(cfg, max_hold=4)
     runner = PPORunner(env, cfg, progress=False)
     hist = runner.learn(1)  # one training step
@@ -125,6 +125,17 @@ def test_dual_ascent_sets_the_cost_of_the_next_batch():
     hist = runner.learn(hist[-1]["env_steps"] + 1)
     assert hist[-1]["cost"] == hist[-2]["next_cost"] and runner.cost > hist[-2]["next_cost"]
     assert not hasattr(env, "cost")  # the env never sees c
+
+
+def test_dual_ascent_starts_from_dual_init():
+    """lambda starts at ``dual_init`` (default 0, not the soft cost): the first batch is free of c."""
+    for init, first in ((None, 0.0), (0.2, 0.2)):
+        cfg = _small_cfg(budget=0.1, cost=0.3, **({} if init is None else {"dual_init": init}))
+        runner = PPORunner(_env(cfg, max_hold=4), cfg, progress=False)
+        assert runner.cost == first
+        assert runner.learn(1)[-1]["cost"] == first
+    with pytest.raises(ValueError, match="dual_init"):
+        _small_cfg(budget=0.1, dual_init=-1.0)
 
 
 def _state_equal(a, b):

@@ -20,6 +20,8 @@ from robots.cli import main
         (["--steps", "-5"], "steps must be an integer >= 1"),
         (["--budget", "0.5", "--cost", "0.1"], "not allowed with argument"),
         (["--variant", "fixed", "--budget", "0.5"], "--budget applies to --variant tarc only"),
+        (["--lambda0", "0.2"], "--lambda0 applies with --budget only"),
+        (["--budget", "0.5", "--lambda0", "-1"], "lambda0"),
     ],
 )
 def test_bad_train_input_is_one_line(argv, needle, tmp_path, capsys):

@@ -63,7 +63,7 @@ class TrainConfig:
 class PPOVariantConfig(TrainConfig):
     """Base of a PPO robot's run config with the two variants of :data:`VARIANTS`: the shared checks,
     the fixed-rate hold and the paper-style label. The subclass is a dataclass with the fields
-    ``variant``, ``max_hold``, ``cost``, ``budget``, ``rate``, ``seed``, ``steps`` and ``num_envs`` and
+    ``variant``, ``max_hold``, ``cost``, ``budget``, ``lambda0``, ``rate``, ``seed``, ``steps`` and ``num_envs`` and
     sets ``RATES`` (fixed rate in Hz -> hold in control steps); its ``__post_init__`` calls
     :meth:`check_variant`."""
 
@@ -75,12 +75,16 @@ class PPOVariantConfig(TrainConfig):
             raise ValueError(f"unknown variant {self.variant!r}; allowed: {', '.join(VARIANTS)}")
         if int(self.max_hold) != self.max_hold or self.max_hold < 1:
             raise ValueError(f"max-hold must be an integer >= 1, got {self.max_hold!r}")
-        if not (isinstance(self.cost, (int, float)) and math.isfinite(self.cost)) or self.cost < 0:
-            raise ValueError(f"cost must be a finite number >= 0, got {self.cost!r}")
+        for name in ("cost", "lambda0"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if self.budget is not None and not 0.0 < self.budget <= 1.0:
             raise ValueError(f"budget K must be in (0, 1], got {self.budget!r}")
         if float(self.rate) not in self.RATES:
             raise ValueError(f"rate must be one of {', '.join(f'{r:g}' for r in self.RATES)} Hz, got {self.rate!r}")
+        if self.budget is None and self.lambda0:
+            raise ValueError("--lambda0 applies with --budget only (it is the initial lambda of dual ascent)")
         if self.variant == "fixed" and self.budget is not None:
             raise ValueError("--budget applies to --variant tarc only (a fixed-rate policy cannot change its rate)")
         if int(self.steps) < 1:

@@ -83,11 +83,13 @@ class Go1TrainConfig(PPOVariantConfig):
                            choices=VARIANTS)
     max_hold: int = setting(4, "TARC-i: largest hold i in 50 Hz steps; the paper uses 4, 5, 10 (default: 4)",
                             parse=int_at_least("max-hold", 1))
-    cost: float = setting(0.005, "soft constraint: query cost c per decision (default: the paper's 0.005); with "
-                          "--budget the initial lambda", parse=nonneg_float("cost"), group="constraint")
+    cost: float = setting(0.005, "soft constraint: query cost c per decision (default: the paper's 0.005; unused "
+                          "with --budget)", parse=nonneg_float("cost"), group="constraint")
     budget: float | None = setting(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "
                                    "ascent (eq. 4); the paper uses 0.3, 0.4, 0.6, 0.7", parse=unit_budget,
                                    group="constraint")
+    lambda0: float = setting(0.0, "hard constraint: initial lambda (default: 0: the policy starts free and lambda "
+                             "rises until the realised ratio meets K)", parse=nonneg_float("lambda0"))
     rate: float = setting(50.0, "fixed variant: 50, 20, 12.5, 10 or 5 Hz (20 Hz alternates holds of 3 and 2 "
                           "steps) (default: 50)", parse=one_of("rate", RATES, "Hz"))
     seed: int = setting(0, "training seed: policy, random streams, domain randomisation (default: 0)",
@@ -139,7 +141,7 @@ def make_ppo_config(cfg: Go1TrainConfig, **overrides: Any) -> PPOConfig:
         if not torch.cuda.is_available():
             raise ValueError(f"--device {cfg.device}: no CUDA device is available here; use --device cpu")
     ppo = dict(num_envs=cfg.num_envs, total_env_steps=cfg.steps, seed=cfg.seed,
-               cost=0.0 if cfg.variant == "fixed" else cfg.cost, budget=cfg.budget,
+               cost=0.0 if cfg.variant == "fixed" else cfg.cost, budget=cfg.budget, dual_init=cfg.lambda0,
                learning_rate=3e-4, batch_size=256, num_minibatches=32, num_updates_per_batch=4, unroll_length=20,
                gamma=0.97, gae_lambda=0.95, clip_epsilon=0.3, entropy_cost=1e-2, value_cost=0.5, max_grad_norm=1.0,
                normalize_observations=True, normalize_advantage=True, reward_scaling=1.0,

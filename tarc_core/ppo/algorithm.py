@@ -63,8 +63,11 @@ class PPOConfig:
     device: str | None = None            # (ours) learner device (networks, storage, updates), e.g. "cuda";
     #                                      None: the env's. Observations move to it, actions back to the env's
     # TARC: query cost (eq. 3) and budget (eq. 1, 4)
-    cost: float = 0.1                    # soft constraint c; with a budget: the initial lambda
+    cost: float = 0.1                    # soft constraint c (unused with a budget)
     budget: float | None = None          # hard constraint K in (0, 1]; None = soft (fixed cost)
+    dual_init: float = 0.0               # (ours) initial lambda with a budget: 0, so the ratio comes down to K
+    #                                      from the free policy's (from 0.1 the first updates overshoot to the
+    #                                      longest hold and lambda, once 0, cannot pull the policy back)
     dual_lr: float = 0.05                # (ours) dual step size alpha_lambda on the ratio scale
     dual_max: float = 1.0                # (ours) projection bound of lambda
     # bookkeeping
@@ -85,8 +88,9 @@ class PPOConfig:
             raise ValueError(f"PPOConfig.gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
         if self.budget is not None and not 0.0 < self.budget <= 1.0:
             raise ValueError(f"PPOConfig.budget (K) must be in (0, 1] or None, got {self.budget!r}")
-        if self.cost < 0:
-            raise ValueError(f"PPOConfig.cost must be >= 0, got {self.cost!r}")
+        for name in ("cost", "dual_init"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"PPOConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"PPOConfig.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         if (self.batch_size * self.num_minibatches) % self.num_envs:

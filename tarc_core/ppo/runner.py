@@ -85,7 +85,7 @@ class PPORunner:
             self.policy = ActorCritic(**self.model_args).to(self.device)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate)
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
-        self.dual = (DualAscent(cfg.budget, cfg.dual_lr, init=min(cfg.cost, cfg.dual_max), max_value=cfg.dual_max)
+        self.dual = (DualAscent(cfg.budget, cfg.dual_lr, init=min(cfg.dual_init, cfg.dual_max), max_value=cfg.dual_max)
                      if cfg.budget is not None else None)
         self.env_steps = 0
         self.iteration = 0
