@@ -137,7 +137,7 @@ def run_one(run: Run, args, work: Path) -> dict[str, Any]:
     from tarc_vla.training.trainer import Trainer
 
     cfg = train_config(run, args, work)
-    trainer = Trainer(cfg, resume=latest_checkpoint(Path(cfg.out)) is not None)
+    trainer = Trainer(cfg, resume=latest_checkpoint(Path(cfg.out)) is not None, progress=False)
     try:
         history = trainer.train()
     finally:

@@ -84,6 +84,7 @@ def _parser() -> argparse.ArgumentParser:
     add_flags(r, TrainConfig, "train.", ("steps", "eval_every", "eval_episodes", "envs", "eval_envs", "seed", "out"))
     r.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its newest checkpoint (its saved settings; --steps may extend it)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar (TensorBoard and the log lines stay)")
     add_flags(t.add_argument_group("SAC (defaults = DSRL's, temperatures in success units)"), SteeringSACConfig,
               "train.sac.", ("utd", "batch_size", "warmup", "replay_size", "critic_reduction", "lcb_k", "init_temperature",
                              "target_entropy", "duration_init_temperature", "duration_target_entropy", "temperature_lr", "compile"))
@@ -129,7 +130,7 @@ def _train(args) -> int:
         resume_checkpoint(Path(cfg.out).expanduser())
     from tarc_vla.training.trainer import Trainer
 
-    trainer = Trainer(cfg, resume=args.resume)
+    trainer = Trainer(cfg, resume=args.resume, progress=not args.no_progress)
     try:
         history = trainer.train()
     finally:

@@ -9,13 +9,17 @@ import benchmarks.go1_study as study
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 1
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 3
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
     assert cfg["TARC-4_s1"] == dict(variant="tarc", max_hold=4, cost=0.005, seed=1)
     assert cfg["PPO-20Hz_s2"] == dict(variant="fixed", rate=20.0, seed=2)
     assert runs[7].name == "TARC-4_c0_s0" and runs[7].group == "probe" and cfg["TARC-4_c0_s0"]["cost"] == 0.0
+    # the sweep uses the default dual ascent (lambda from 0, the Go1's step); the probes the RC car's step from c
+    assert cfg["TARC-4_K0.3_s0"] == dict(variant="tarc", max_hold=4, budget=0.3, seed=0)
+    assert cfg["TARC-4_K0.3_l0.005_s0"] == dict(variant="tarc", max_hold=4, budget=0.3, lambda0=0.005, dual_lr=0.05,
+                                                seed=0)
 
 
 def _record(name, method, group, seed, reward, queries, budget=None, ratio=0.5):

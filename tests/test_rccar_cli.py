@@ -22,6 +22,7 @@ from robots.cli import main
         (["--variant", "fixed", "--budget", "0.5"], "--budget applies to --variant tarc only"),
         (["--lambda0", "0.2"], "--lambda0 applies with --budget only"),
         (["--budget", "0.5", "--lambda0", "-1"], "lambda0"),
+        (["--budget", "0.5", "--dual-lr", "0"], "dual-lr must be a finite number > 0, got 0"),
     ],
 )
 def test_bad_train_input_is_one_line(argv, needle, tmp_path, capsys):

@@ -14,12 +14,15 @@ COMMITTED = Path(study_mod.__file__).resolve().parent / "results"
 def test_paper_plan_runs_seed_zero_of_every_part_first():
     runs = plan(STUDIES["paper"])
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 5  # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes
+    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 7  # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes
     first = runs[:19]
     assert {r.seed for r in first} == {0} and {r.group for r in first} == {"main", "budget", "cost", "probe"}
     probes = {r.name: r.cfg for r in runs if r.group == "probe"}
     assert probes["TARC-5_c0_s0"]["cost"] == 0.0 and probes["TARC-10_K0.15_s0"]["budget"] == 0.15
-    assert probes["TARC-5_K0.3_l0_s0"]["budget"] == 0.3 and probes["TARC-5_K0.3_l0_s0"]["cost"] == 0.0
+    # the sweep starts lambda at the default 0; the probes repeat it from lambda = 0.1 (the earlier default)
+    assert {r.cfg["budget"] for r in runs if r.group == "budget"} == {0.3, 0.4, 0.6, 0.7}
+    assert not any("lambda0" in r.cfg or "cost" in r.cfg for r in runs if r.group == "budget")
+    assert probes["TARC-5_K0.3_l0.1_s0"] == dict(variant="tarc", max_hold=5, budget=0.3, lambda0=0.1, seed=0)
     # the authors' TARC-4 / TARC-10 hold at most 3 / 9 steps: our TARC-3 / TARC-9 are in the plan
     assert {"TARC-3_s0", "TARC-9_s0"} <= set(names)
     assert {r.cfg["max_hold"] for r in runs if r.method in ("TARC-3", "TARC-9")} == {3, 9}
@@ -44,6 +47,7 @@ def test_paper_study_aggregate_reproduces_the_committed_note(tmp_path, monkeypat
     study_mod.aggregate(argparse.Namespace(study="paper", work=str(tmp_path / "work"), eval_episodes=100))
     md = (tmp_path / "rccar_paper_study.md").read_text()
     assert md == (COMMITTED / "rccar_paper_study.md").read_text()
-    # the budget probe started from lambda = 0 is read against its K (the committed run tracks K = 0.3)
-    line = next(ln for ln in md.splitlines() if ln.startswith("- **Started from lambda = 0**"))
-    assert "TARC-5 K=0.3 lambda0=0" in line and "within 5%" in line
+    # the sweep from lambda = 0 tracks K = 0.3 within 5%; the probes from lambda = 0.1 are read against their K
+    assert "| 0.3 | 0.312 | 3.9% (within 5%) |" in md
+    line = next(ln for ln in md.splitlines() if ln.startswith("- **Started from lambda = 0.1**"))
+    assert "K = 0.3: 0.252 (15.9% from K)" in line

@@ -95,9 +95,11 @@ def test_train_then_eval_end_to_end_with_tiny_pi0(tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(["train", "--task", "57", "--c", "20", "--base", "tiny", "--steps", "30", "--eval-every", "30",
                "--eval-episodes", "1", "--utd", "1", "--batch-size", "8", "--warmup", "2",
-               "--l-min", "40", "--l-max", "50", "--out", str(out)])
+               "--l-min", "40", "--l-max", "50", "--out", str(out), "--no-progress"])
     assert rc == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    captured = capsys.readouterr()
+    assert "libero_90/57:" not in captured.err  # --no-progress: no tqdm bar (its description ends "libero_90/57:")
+    summary = json.loads(captured.out.strip().splitlines()[-1])
     ck = Path(summary["checkpoint"])
     assert (ck / "pretrained_model" / "model.safetensors").is_file() and (ck / "eval_info.json").is_file()
     assert summary["pi0_calls_per_episode"] >= 400 / 50  # a 400-step episode at L <= 50

@@ -63,7 +63,7 @@ class TrainConfig:
 class PPOVariantConfig(TrainConfig):
     """Base of a PPO robot's run config with the two variants of :data:`VARIANTS`: the shared checks,
     the fixed-rate hold and the paper-style label. The subclass is a dataclass with the fields
-    ``variant``, ``max_hold``, ``cost``, ``budget``, ``lambda0``, ``rate``, ``seed``, ``steps`` and ``num_envs`` and
+    ``variant``, ``max_hold``, ``cost``, ``budget``, ``lambda0``, ``dual_lr``, ``rate``, ``seed``, ``steps`` and ``num_envs`` and
     sets ``RATES`` (fixed rate in Hz -> hold in control steps); its ``__post_init__`` calls
     :meth:`check_variant`."""
 
@@ -83,6 +83,8 @@ class PPOVariantConfig(TrainConfig):
             raise ValueError(f"budget K must be in (0, 1], got {self.budget!r}")
         if float(self.rate) not in self.RATES:
             raise ValueError(f"rate must be one of {', '.join(f'{r:g}' for r in self.RATES)} Hz, got {self.rate!r}")
+        if not (isinstance(self.dual_lr, (int, float)) and math.isfinite(self.dual_lr)) or self.dual_lr <= 0:
+            raise ValueError(f"dual-lr must be a finite number > 0, got {self.dual_lr!r}")
         if self.budget is None and self.lambda0:
             raise ValueError("--lambda0 applies with --budget only (it is the initial lambda of dual ascent)")
         if self.variant == "fixed" and self.budget is not None:

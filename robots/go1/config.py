@@ -53,6 +53,11 @@ PAPER_NUM_ENVS = 8192
 every env in 32 minibatches of 256 sequences."""
 BRAX_INIT_STD = math.log(2.0) + 1e-3
 """Brax's initial policy std: softplus(0) + min_std 0.001 (before its tanh)."""
+DUAL_LR, DUAL_MAX = 0.0025, 0.05
+"""Dual ascent on the Go1's reward scale: a step of c / 2 per unit of ratio error, as the RC car's
+default 0.05 is for its c = 0.1 (Go1 rewards are dt-scaled, ~0.02 per step at best, and the paper's
+c is 0.005), and lambda bounded by 0.05, where the paper's reward collapses. With the RC car's 0.05
+lambda jumped to 0.019 in one update at K = 0.3 and the policy fell in every episode."""
 
 
 def _device(text: str) -> str:
@@ -90,6 +95,8 @@ class Go1TrainConfig(PPOVariantConfig):
                                    group="constraint")
     lambda0: float = setting(0.0, "hard constraint: initial lambda (default: 0: the policy starts free and lambda "
                              "rises until the realised ratio meets K)", parse=nonneg_float("lambda0"))
+    dual_lr: float = setting(DUAL_LR, f"hard constraint: dual step size on the ratio scale (default: {DUAL_LR:g}, "
+                             "c / 2 per unit of ratio error)", parse=nonneg_float("dual-lr"))
     rate: float = setting(50.0, "fixed variant: 50, 20, 12.5, 10 or 5 Hz (20 Hz alternates holds of 3 and 2 "
                           "steps) (default: 50)", parse=one_of("rate", RATES, "Hz"))
     seed: int = setting(0, "training seed: policy, random streams, domain randomisation (default: 0)",
@@ -142,7 +149,7 @@ def make_ppo_config(cfg: Go1TrainConfig, **overrides: Any) -> PPOConfig:
             raise ValueError(f"--device {cfg.device}: no CUDA device is available here; use --device cpu")
     ppo = dict(num_envs=cfg.num_envs, total_env_steps=cfg.steps, seed=cfg.seed,
                cost=0.0 if cfg.variant == "fixed" else cfg.cost, budget=cfg.budget, dual_init=cfg.lambda0,
-               learning_rate=3e-4, batch_size=256, num_minibatches=32, num_updates_per_batch=4, unroll_length=20,
+               dual_lr=cfg.dual_lr, dual_max=DUAL_MAX, learning_rate=3e-4, batch_size=256, num_minibatches=32, num_updates_per_batch=4, unroll_length=20,
                gamma=0.97, gae_lambda=0.95, clip_epsilon=0.3, entropy_cost=1e-2, value_cost=0.5, max_grad_norm=1.0,
                normalize_observations=True, normalize_advantage=True, reward_scaling=1.0,
                policy_hidden=(512, 256, 128), critic_hidden=(512, 256, 128), activation="swish",

@@ -53,6 +53,8 @@ class RCCarTrainConfig(PPOVariantConfig):
                                    "ascent (eq. 4)", parse=unit_budget, group="constraint")
     lambda0: float = setting(0.0, "hard constraint: initial lambda (default: 0: the policy starts free and lambda "
                              "rises until the realised ratio meets K)", parse=nonneg_float("lambda0"))
+    dual_lr: float = setting(0.05, "hard constraint: dual step size on the ratio scale (default: 0.05, c / 2 per "
+                             "unit of ratio error)", parse=nonneg_float("dual-lr"))
     rate: float = setting(30.0, "fixed variant: 30, 10 or 7.5 Hz (default: 30)", parse=one_of("rate", RATES, "Hz"))
     seed: int = setting(0, "training seed (default: 0)", parse=int_at_least("seed", 0))
     steps: int = setting(75_000_000, "env steps at 30 Hz (default: the paper's 75000000)",
@@ -86,7 +88,7 @@ def make_ppo_config(cfg: RCCarTrainConfig, **overrides: Any) -> PPOConfig:
     (1024 x 32 / 2048) and its 32 minibatches: batch_size = num_envs / 2."""
     ppo = dict(num_envs=cfg.num_envs, total_env_steps=cfg.steps, seed=cfg.seed,
                cost=0.0 if cfg.variant == "fixed" else cfg.cost, budget=cfg.budget, dual_init=cfg.lambda0,
-               compile_update=cfg.compile)
+               dual_lr=cfg.dual_lr, compile_update=cfg.compile)
     if cfg.num_envs != PPOConfig.num_envs:  # keep the sequences per training step a multiple of the envs
         ppo["num_minibatches"] = max(1, min(PPOConfig.num_minibatches, cfg.num_envs))
         ppo["batch_size"] = max(1, cfg.num_envs * 16 // ppo["num_minibatches"])

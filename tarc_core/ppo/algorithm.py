@@ -68,7 +68,8 @@ class PPOConfig:
     dual_init: float = 0.0               # (ours) initial lambda with a budget: 0, so the ratio comes down to K
     #                                      from the free policy's (from 0.1 the first updates overshoot to the
     #                                      longest hold and lambda, once 0, cannot pull the policy back)
-    dual_lr: float = 0.05                # (ours) dual step size alpha_lambda on the ratio scale
+    dual_lr: float = 0.05                # (ours) dual step size alpha_lambda on the ratio scale: c / 2 per unit
+    #                                      of ratio error for the RC car's c = 0.1 (scale it with the reward)
     dual_max: float = 1.0                # (ours) projection bound of lambda
     # bookkeeping
     seed: int = 0

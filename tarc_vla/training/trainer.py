@@ -108,7 +108,9 @@ class Trainer:
     already built (tests, studies).
     """
 
-    def __init__(self, cfg: TrainConfig, resume: bool = False, env=None, eval_env=None, backbone=None):
+    def __init__(self, cfg: TrainConfig, resume: bool = False, env=None, eval_env=None, backbone=None,
+                 progress: bool = True):
+        self.progress = progress  # the tqdm bar (TensorBoard is written either way)
         self.out = Path(cfg.out).expanduser()
         self.resume_from = ckpt_io.resume_checkpoint(self.out) if resume else None
         if self.resume_from is not None:
@@ -168,7 +170,7 @@ class Trainer:
         (self.out / ckpt_io.TRAIN_CONFIG).write_text(json.dumps(to_dict(cfg), indent=2))
         n = self.env.num_envs
         log = TrainLogger(self.out / "tensorboard", total=cfg.steps, initial=self.env_steps,
-                          desc=f"tarc {cfg.mode} {cfg.suite}/{cfg.task}")
+                          desc=f"tarc {cfg.mode} {cfg.suite}/{cfg.task}", progress=self.progress)
         try:
             if self.unevaluated is not None:  # evaluated on the envs before training resets them
                 self.history.append(self._evaluate(self.unevaluated, log))
