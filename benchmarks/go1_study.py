@@ -54,10 +54,13 @@ BUDGETS = (0.3, 0.4, 0.6, 0.7)
 BUDGET_HOLD = 4
 PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)),
           *((f"TARC-4_K{k:g}_l{COST:g}", f"TARC-4 K={k:g} lambda0={COST:g} dual lr 0.05",
-             dict(variant="tarc", max_hold=4, budget=k, lambda0=COST, dual_lr=0.05)) for k in (0.3, 0.4)))
+             dict(variant="tarc", max_hold=4, budget=k, lambda0=COST, dual_lr=0.05)) for k in (0.3, 0.4)),
+          ("TARC-4_c0.005_w1M", "TARC-4 c=0.005 warm-up 1M", dict(variant="tarc", max_hold=4, cost=COST,
+                                                                   cost_warmup=1_000_000)))
 """Targeted seed-0 runs on the TARC-4 collapse: without the query cost, does TARC-4 learn to stand and walk
-as PPO-50Hz does at the same budget (then the cost, not the hold, makes it fall)? And two budgets with the
-RC car's dual step (0.05) from lambda = c = 0.005, where the defaults are 0.0025 from 0."""
+as PPO-50Hz does at the same budget (then the cost, not the hold, makes it fall)? With the paper's c ramped
+up from 0 over the first 1M env steps, does it keep walking once c is paid? And two budgets with the RC
+car's dual step (0.05) from lambda = c = 0.005, where the defaults are 0.0025 from 0."""
 EVAL_EPISODES = 32
 PAPER = {"tarc_queries_per_1000": 365, "tarc_vs_ppo50_delta": -0.45, "tarc_vs_ppo20_delta": 1.93,
          "tarc_seed_rewards": (29.7, 30.6), "ppo20_seed_rewards": (21.5, 31.7)}

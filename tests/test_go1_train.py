@@ -42,6 +42,9 @@ def test_ppo_preset_is_playgrounds_and_scales_with_the_envs():
     assert (budget.budget, budget.cost, budget.dual_init, budget.seed, budget.device) == (0.4, 0.005, 0.0, 3, "cpu")
     assert make_ppo_config(Go1TrainConfig(budget=0.4, lambda0=0.01)).dual_init == 0.01
     assert (budget.dual_lr, budget.dual_max) == (0.0025, 0.05)  # on the Go1's reward scale (c = 0.005)
+    assert make_ppo_config(Go1TrainConfig(cost_warmup=1000)).cost_warmup == 1000
+    with pytest.raises(ValueError, match="--cost-warmup applies to the soft constraint only"):
+        Go1TrainConfig(budget=0.4, cost_warmup=1000)
 
 
 def test_labels_and_holds():

@@ -90,6 +90,8 @@ class Go1TrainConfig(PPOVariantConfig):
                             parse=int_at_least("max-hold", 1))
     cost: float = setting(0.005, "soft constraint: query cost c per decision (default: the paper's 0.005; unused "
                           "with --budget)", parse=nonneg_float("cost"), group="constraint")
+    cost_warmup: int = setting(0, "soft constraint: env steps over which c ramps linearly from 0 (ours; default: 0, "
+                               "the paper's constant c)", parse=int_at_least("cost-warmup", 0))
     budget: float | None = setting(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "
                                    "ascent (eq. 4); the paper uses 0.3, 0.4, 0.6, 0.7", parse=unit_budget,
                                    group="constraint")
@@ -114,6 +116,8 @@ class Go1TrainConfig(PPOVariantConfig):
 
     def __post_init__(self) -> None:
         self.check_variant()
+        if self.cost_warmup and self.budget is not None:
+            raise ValueError("--cost-warmup applies to the soft constraint only (with --budget, c is lambda)")
         if self.nthread is not None and int(self.nthread) < 1:
             raise ValueError(f"physics-threads must be >= 1, got {self.nthread!r}")
 
@@ -148,8 +152,9 @@ def make_ppo_config(cfg: Go1TrainConfig, **overrides: Any) -> PPOConfig:
         if not torch.cuda.is_available():
             raise ValueError(f"--device {cfg.device}: no CUDA device is available here; use --device cpu")
     ppo = dict(num_envs=cfg.num_envs, total_env_steps=cfg.steps, seed=cfg.seed,
-               cost=0.0 if cfg.variant == "fixed" else cfg.cost, budget=cfg.budget, dual_init=cfg.lambda0,
-               dual_lr=cfg.dual_lr, dual_max=DUAL_MAX, learning_rate=3e-4, batch_size=256, num_minibatches=32, num_updates_per_batch=4, unroll_length=20,
+               cost=0.0 if cfg.variant == "fixed" else cfg.cost, cost_warmup=cfg.cost_warmup,
+               budget=cfg.budget, dual_init=cfg.lambda0, dual_lr=cfg.dual_lr, dual_max=DUAL_MAX,
+               learning_rate=3e-4, batch_size=256, num_minibatches=32, num_updates_per_batch=4, unroll_length=20,
                gamma=0.97, gae_lambda=0.95, clip_epsilon=0.3, entropy_cost=1e-2, value_cost=0.5, max_grad_norm=1.0,
                normalize_observations=True, normalize_advantage=True, reward_scaling=1.0,
                policy_hidden=(512, 256, 128), critic_hidden=(512, 256, 128), activation="swish",

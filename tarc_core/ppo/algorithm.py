@@ -64,6 +64,8 @@ class PPOConfig:
     #                                      None: the env's. Observations move to it, actions back to the env's
     # TARC: query cost (eq. 3) and budget (eq. 1, 4)
     cost: float = 0.1                    # soft constraint c (unused with a budget)
+    cost_warmup: int = 0                 # (ours) env steps over which c ramps linearly from 0 (0: the paper's
+    #                                      constant c from the start)
     budget: float | None = None          # hard constraint K in (0, 1]; None = soft (fixed cost)
     dual_init: float = 0.0               # (ours) initial lambda with a budget: 0, so the ratio comes down to K
     #                                      from the free policy's (from 0.1 the first updates overshoot to the
@@ -89,7 +91,7 @@ class PPOConfig:
             raise ValueError(f"PPOConfig.gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
         if self.budget is not None and not 0.0 < self.budget <= 1.0:
             raise ValueError(f"PPOConfig.budget (K) must be in (0, 1] or None, got {self.budget!r}")
-        for name in ("cost", "dual_init"):
+        for name in ("cost", "cost_warmup", "dual_init"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PPOConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.activation not in ACTIVATIONS:

@@ -6,7 +6,8 @@ subtracts the query cost c once (:func:`tarc_core.smdp.penalize`), stores the de
 (:class:`RolloutStorage`), minimises :func:`compute_ppo_loss` and writes checkpoints and metrics.
 The env never sees c.
 
-Query cost (section 3.3): soft constraint, a fixed ``cfg.cost``; hard constraint, with ``cfg.budget``
+Query cost (section 3.3): soft constraint, a fixed ``cfg.cost`` (ours: optionally ramped up from 0 over
+the first ``cfg.cost_warmup`` env steps); hard constraint, with ``cfg.budget``
 K set, c is the dual variable lambda, updated after every training step from the batch's realised
 discounted query ratio (:func:`tarc_core.smdp.decision_query_ratio`, eq. 4 on the ratio scale).
 
@@ -96,8 +97,12 @@ class PPORunner:
 
     @property
     def cost(self) -> float:
-        """The query cost c now: the fixed soft-constraint cost, or the dual variable lambda (eq. 4)."""
-        return self.dual.value if self.dual is not None else float(self.cfg.cost)
+        """The query cost c now: the soft-constraint cost (during ``cost_warmup`` a linear ramp from 0 by env
+        steps), or the dual variable lambda (eq. 4)."""
+        if self.dual is not None:
+            return self.dual.value
+        ramp = min(1.0, self.env_steps / self.cfg.cost_warmup) if self.cfg.cost_warmup else 1.0
+        return float(self.cfg.cost) * ramp
 
     # --- rollout --------------------------------------------------------------------------------
     def _critic_view(self, obs: Tensor, info: dict, final: bool) -> Tensor:
