@@ -376,6 +376,21 @@ def _reading_rates(s: dict[str, Any]) -> list[str]:
                      f"eq. 1 holds with slack) instead of tracking it: over ~{n_it} dual updates lambda falls (to 0 for "
                      f"K >= 0.6); {reason}." + ("" if tracked else " The paper's tracking (within 5%, shown on the Go1) "
                                                "needs a task whose reward pays for querying more than K."))
+    free = next((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
+    if b and free:
+        slack = [r for r in b if r["K"] > free["train_ratio"]]
+        binding = [r for r in b if r["K"] <= free["train_ratio"]]
+        parts = [f"{len([r for r in binding if r['within_5pct']])} of the {len(binding)} budgets below the ratio "
+                 f"TARC-{BUDGET_HOLD} chooses at c = 0 ({free['train_ratio']:.3f}) are tracked within 5% (final lambda "
+                 f"{', '.join(f'{r['final_lambda']:.3f}' for r in binding)}: the nearer K is to the free ratio, the less "
+                 "lambda has to do); the evaluation ratio (the policy's mode) is not what dual ascent controls and "
+                 f"differs ({', '.join(f'{r['eval_ratio']:.3f}' for r in binding)})"] if binding else []
+        if slack:
+            parts.append(f"K = {', '.join(f'{r['K']:g}' for r in slack)} lie above it: there the constraint of eq. 1 "
+                         f"cannot bind, lambda stays near 0 (final {', '.join(f'{r['final_lambda']:.3f}' for r in slack)}) "
+                         f"and the realised ratio is the free policy's ({', '.join(f'{r['train_ratio']:.3f}' for r in slack)})"
+                         ", so tracking K there would need a task whose reward pays for querying more")
+        lines.append(f"- **Which budgets can bind.** {'; '.join(parts)}.")
     started = [r for r in s.get("probes", []) if r["K"] is not None and r["lambda0"] > 0]
     if started:
         runs = []
