@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import (budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves, run_plan,
+from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves, run_plan,
                               seed_summary, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -170,6 +170,7 @@ def aggregate(args) -> dict[str, Any]:
             f"{steps[0] / PAPER_STEPS:.2%} of the paper's {PAPER_STEPS:,} steps with {PAPER_ENVS} envs (training "
             f"wall-clock per run {min(wall) / 60:.0f}-{max(wall) / 60:.0f} min on 1 CPU thread, shared machine)")
     probes = [{"method": r["method"], "c": r["config"]["cost"], "env_steps": r["train"]["env_steps"],
+               "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
                "final_train_return": r["train"]["curve"][-1]["episode_return"],
                **{k: r["summary"][k] for k in METRICS}} for r in recs if r["group"] == "probe"]
     reference = {m: {"env_steps": int(np.mean([r["train"]["env_steps"] for r in main if r["method"] == m])),
@@ -246,6 +247,9 @@ def _write_note(s: dict[str, Any]) -> None:
                 f"{r['unpenalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} |" for r in s["budget_study"]]
         out += ["", "Paper (figure 3): realised ratio within 5% of K for every K; reward below PPO-50Hz at K = 0.3-0.4, "
                 "within its CI at K >= 0.6. Plot: `go1_budget.png`."]
+        free = next((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
+        if free:
+            out += ["", binding_line(s["budget_study"], free["train_ratio"], f"TARC-{BUDGET_HOLD}")]
     if s.get("probes"):
         out += ["", "## Targeted runs (seed 0)", "",
                 "| run | c | env steps | final training return | unpenalised (scenarios) | queries / 1000 steps | falls |",

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import (budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves, run_plan,
+from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves, run_plan,
                               seed_summary, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -378,19 +378,7 @@ def _reading_rates(s: dict[str, Any]) -> list[str]:
                                                "needs a task whose reward pays for querying more than K."))
     free = next((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
     if b and free:
-        slack = [r for r in b if r["K"] > free["train_ratio"]]
-        binding = [r for r in b if r["K"] <= free["train_ratio"]]
-        parts = [f"{len([r for r in binding if r['within_5pct']])} of the {len(binding)} budgets below the ratio "
-                 f"TARC-{BUDGET_HOLD} chooses at c = 0 ({free['train_ratio']:.3f}) are tracked within 5% (final lambda "
-                 f"{', '.join(f'{r['final_lambda']:.3f}' for r in binding)}: the nearer K is to the free ratio, the less "
-                 "lambda has to do); the evaluation ratio (the policy's mode) is not what dual ascent controls and "
-                 f"differs ({', '.join(f'{r['eval_ratio']:.3f}' for r in binding)})"] if binding else []
-        if slack:
-            parts.append(f"K = {', '.join(f'{r['K']:g}' for r in slack)} lie above it: there the constraint of eq. 1 "
-                         f"cannot bind, lambda stays near 0 (final {', '.join(f'{r['final_lambda']:.3f}' for r in slack)}) "
-                         f"and the realised ratio is the free policy's ({', '.join(f'{r['train_ratio']:.3f}' for r in slack)})"
-                         ", so tracking K there would need a task whose reward pays for querying more")
-        lines.append(f"- **Which budgets can bind.** {'; '.join(parts)}.")
+        lines.append(binding_line(b, free["train_ratio"], f"TARC-{BUDGET_HOLD}"))
     started = [r for r in s.get("probes", []) if r["K"] is not None and r["lambda0"] > 0]
     if started:
         runs = []

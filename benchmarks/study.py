@@ -156,6 +156,26 @@ def budget_table(per_run: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def binding_line(rows: list[dict[str, Any]], free_ratio: float, method: str) -> str:
+    """The note's reading of a budget sweep (rows of :func:`budget_table`) against the query ratio the
+    same method chooses at c = 0: a K below it binds and should be tracked; above it the constraint
+    of eq. 1 holds with slack, lambda stays near 0 and the realised ratio is the free policy's."""
+    slack = [r for r in rows if r["K"] > free_ratio]
+    binding = [r for r in rows if r["K"] <= free_ratio]
+    join = lambda key, rs, d=3: ", ".join(f"{r[key]:.{d}f}" for r in rs)  # noqa: E731
+    parts = [f"{sum(r['within_5pct'] for r in binding)} of the {len(binding)} budgets below the ratio {method} "
+             f"chooses at c = 0 ({free_ratio:.3f}) are tracked within 5% (realised {join('train_ratio', binding)}, "
+             f"final lambda {join('final_lambda', binding, 4)}); the evaluation ratio (the policy's mode) is not what "
+             f"dual ascent controls and differs ({join('eval_ratio', binding)})"] if binding else []
+    if slack:
+        parts.append(f"K = {', '.join(f'{r['K']:g}' for r in slack)} {'lies' if len(slack) == 1 else 'lie'} above it: "
+                     "there the constraint cannot bind, "
+                     f"lambda stays near 0 (final {join('final_lambda', slack, 4)}) and the realised ratio is the free "
+                     f"policy's ({join('train_ratio', slack)}), so tracking K there needs a task whose reward pays for "
+                     "querying more")
+    return f"- **Which budgets can bind.** {'; '.join(parts)}."
+
+
 def _pyplot():
     import matplotlib
 

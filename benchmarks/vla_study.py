@@ -63,8 +63,12 @@ def plan(seeds: list[int]) -> list[Run]:
 
 
 def _done(run: Run, steps: int) -> bool:
+    """A run is done when its record exists, is not a partial one, and has at least ``steps`` env steps."""
     p = RUNS / f"{run.name}.json"
-    return p.exists() and json.loads(p.read_text())["config"]["steps"] >= steps
+    if not p.exists():
+        return False
+    rec = json.loads(p.read_text())
+    return not rec.get("partial") and rec["config"]["steps"] >= steps
 
 
 # --- running ------------------------------------------------------------------------------------------
@@ -138,21 +142,26 @@ def run_one(run: Run, args, work: Path) -> dict[str, Any]:
 
     cfg = train_config(run, args, work)
     trainer = Trainer(cfg, resume=latest_checkpoint(Path(cfg.out)) is not None, progress=False)
-    try:
-        history = trainer.train()
+
+    def record(history: list[dict], partial: bool) -> dict[str, Any]:
+        rec = {
+            "name": run.name, "method": run.method, "seed": run.seed, "config": {**to_dict(trainer.cfg), "out": None},
+            "base": base_info(args.base),
+            "train": {"env_steps": trainer.env_steps, "decisions": trainer.decisions, "episodes": trainer.episodes,
+                      "final_cost": trainer.cost, "wall_time_s": trainer.wall_time_s},  # summed over resumed sessions
+            "checkpoints": [_slim(h) for h in history],
+            ("updated_utc" if partial else "finished_utc"): time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **({"partial": True} if partial else {}),
+        }
+        rec["config"]["policy"]["base"] = rec["base"]["name"]
+        write_json(RUNS / f"{run.name}.json", rec)
+        return rec
+
+    try:  # a partial record after every checkpoint: a run cut short still shows its evaluations
+        history = trainer.train(on_checkpoint=lambda h: record(h, partial=True))
     finally:
         trainer.close()
-    record = {
-        "name": run.name, "method": run.method, "seed": run.seed, "config": {**to_dict(trainer.cfg), "out": None},
-        "base": base_info(args.base),
-        "train": {"env_steps": trainer.env_steps, "decisions": trainer.decisions, "episodes": trainer.episodes,
-                  "final_cost": trainer.cost, "wall_time_s": trainer.wall_time_s},  # summed over resumed sessions
-        "checkpoints": [_slim(h) for h in history],
-        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
-    record["config"]["policy"]["base"] = record["base"]["name"]
-    write_json(RUNS / f"{run.name}.json", record)
-    return record
+    return record(history, partial=False)
 
 
 def run_all(args) -> None:
@@ -172,8 +181,23 @@ def run_all(args) -> None:
 
 # --- aggregation --------------------------------------------------------------------------------------
 
-def _load() -> list[dict[str, Any]]:
-    return [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
+def _load(partial: bool = False) -> list[dict[str, Any]]:
+    """The finished runs' records (``partial=True``: the records of runs still in progress)."""
+    recs = [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
+    return [r for r in recs if bool(r.get("partial")) == partial]
+
+
+def progress_lines(partials: list[dict[str, Any]]) -> list[str]:
+    """The note's section on runs still in progress: every evaluated checkpoint, sampled and mode."""
+    if not partials:
+        return []
+    out = ["## Runs in progress", "", "Their partial records, left out of every table and test until the run ends.", "",
+           "| run | env steps | success, sampled | success, mode | pi0 calls / episode (sampled) |", "|---|---|---|---|---|"]
+    for r in partials:
+        out += [f"| {r['method']}, seed {r['seed']} | {c['env_steps']:,} | {c['success_rate']:.2f} | "
+                f"{fmt(c.get('deterministic_eval', {}).get('success_rate', math.nan))} | {c['pi0_calls_per_episode']:.1f} |"
+                for c in r["checkpoints"]]
+    return out + [""]
 
 
 def episode_metrics(ev: dict[str, Any]) -> dict[str, float]:
@@ -250,7 +274,12 @@ the base's success under the noise of the sampled / the mode evaluation (``tarc-
 def aggregate(args) -> dict[str, Any]:
     import numpy as np
 
-    recs = _load()
+    recs, partials = _load(), _load(partial=True)
+    if not recs and partials:  # only runs in progress: their checkpoints, nothing to compare yet
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / "vla_study.md").write_text("\n".join([NOTE_TITLE, "", NOTE_SOURCE, ""] + progress_lines(partials)))
+        print((RESULTS / "vla_study.md").read_text())
+        return {"runs": 0, "in_progress": [r["name"] for r in partials]}
     if not recs:
         raise SystemExit(f"vla_study: no run results in {RUNS}; run `python -m benchmarks.vla_study run --base BASE` first")
     methods = [m for m, _, _ in METHODS if any(r["method"] == m for r in recs)]
@@ -458,10 +487,12 @@ def _reading(s: dict[str, Any]) -> list[str]:
     return lines
 
 
+NOTE_TITLE = "# VLA study: TARC vs fixed-frequency DSRL on LIBERO task 57 (CPU, small pi0 base)"
+NOTE_SOURCE = "Generated by `python -m benchmarks.vla_study aggregate` from `benchmarks/results/vla_runs/*.json`."
+
+
 def _write_note(s: dict[str, Any]) -> None:
-    out = ["# VLA study: TARC vs fixed-frequency DSRL on LIBERO task 57 (CPU, small pi0 base)", "",
-           "Generated by `python -m benchmarks.vla_study aggregate` from `benchmarks/results/vla_runs/*.json`.", "",
-           f"**Budget.** {s['budget_note']}.", ""]
+    out = [NOTE_TITLE, "", NOTE_SOURCE, "", f"**Budget.** {s['budget_note']}.", ""]
     for b in s["base"]:
         if "success_rate_iid_noise" in b:
             zero = (f"; {b['success_rate_zero_noise']:.2f} with all-zero noise (deterministic; where an untrained "
@@ -514,6 +545,7 @@ def _write_note(s: dict[str, Any]) -> None:
             "pi0 calls per episode over training), `vla_chunk_length.png` (L within episodes, distribution of L); "
             "training signals (successful training episodes, the critic against its fixed point and over L): "
             "`vla_diagnostics.json` / `.png` from `python -m benchmarks.vla_diagnostics`.", ""]
+    out += progress_lines(_load(partial=True))
     (RESULTS / "vla_study.md").write_text("\n".join(out))
 
 

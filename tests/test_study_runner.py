@@ -102,3 +102,13 @@ def test_nothing_to_do_starts_nothing_and_bad_workers_is_refused(tmp_path):
     assert not ray.is_initialized()
     with pytest.raises(ValueError, match="workers must be >= 1, got 0"):
         run_plan([Run("a_s0", 0)], lambda r: train(r, tmp_path, tmp_path), lambda r: False, str, workers=0)
+
+
+def test_binding_line_reads_each_budget_against_the_free_ratio():
+    from benchmarks.study import binding_line, budget_table
+
+    rows = budget_table([{"K": 0.3, "train_ratio": 0.31, "eval_ratio": 0.28, "final_lambda": 0.008},
+                         {"K": 0.5, "train_ratio": 0.40, "eval_ratio": 0.50, "final_lambda": 0.0}])
+    line = binding_line(rows, 0.42, "TARC-5")
+    assert "1 of the 1 budgets below the ratio TARC-5 chooses at c = 0 (0.420) are tracked within 5%" in line
+    assert "K = 0.5 lies above it" in line and "(0.400)" in line

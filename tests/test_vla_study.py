@@ -112,6 +112,26 @@ def test_aggregate_builds_table_tests_and_figures(results):
     assert "/somewhere/on/this/machine" not in (results / "vla_summary.json").read_text()
 
 
+def test_a_partial_record_is_not_done_and_shows_as_in_progress(results):
+    """A run cut short (a session's end) leaves a partial record after each checkpoint: it is resumed, not
+    skipped; the tables leave it out and the note lists its checkpoints."""
+    run = next(r for r in vla_study.plan([0]) if r.name == "DSRL-QF20_s0")
+    partial = {**_record("DSRL QF=20", 0, [2, 4], [20, 20]), "partial": True}
+    _evaluate_both_ways(partial)
+    vla_study.RUNS.mkdir(parents=True)
+    (vla_study.RUNS / "DSRL-QF20_s0.json").write_text(json.dumps(partial))
+    assert not vla_study._done(run, 2000)
+    assert vla_study.aggregate(None) == {"runs": 0, "in_progress": [partial["name"]]}
+    md = (results / "vla_study.md").read_text()
+    assert "## Runs in progress" in md and "| DSRL QF=20, seed 0 | 2,000 | 0.40 | 0.60 | 2.0 |" in md
+    (vla_study.RUNS / "TARC-c20_s0.json").write_text(json.dumps(_record("TARC c=20", 0, [3, 5], [40, 40])))
+    summary = vla_study.aggregate(None)
+    assert summary["methods"] == ["TARC c=20"] and summary["runs"] == 1  # the partial run is not in the tables
+    assert "| DSRL QF=20, seed 0 | 1,000 | 0.20 |" in (results / "vla_study.md").read_text()
+    (vla_study.RUNS / "DSRL-QF20_s0.json").write_text(json.dumps({k: v for k, v in partial.items() if k != "partial"}))
+    assert vla_study._done(run, 2000)
+
+
 def test_aggregate_without_runs_says_what_to_do(results):
     with pytest.raises(SystemExit, match="no run results"):
         vla_study.aggregate(None)
@@ -152,6 +172,7 @@ def test_run_trains_one_run_on_ray_records_it_and_skips_it_next_time(results, tm
     assert rec["method"] == "TARC c=20" and rec["config"]["budget"]["cost"] == 20.0
     assert rec["config"]["policy"]["encoder"] == "prefix" and rec["config"]["policy"]["base"] == "tiny"
     assert rec["train"]["env_steps"] >= 30 and len(rec["checkpoints"]) == 1
+    assert "partial" not in rec and "finished_utc" in rec  # the partial record of its checkpoint was replaced
     ev = rec["checkpoints"][0]
     assert ev["episodes"] == 1 and 5 <= ev["chunk_length"]["min"] <= ev["chunk_length"]["max"] <= 50
     assert str(tmp_path) not in text  # no path of this machine in a committed record

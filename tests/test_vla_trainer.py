@@ -243,7 +243,9 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     assert torch.equal(resumed.augment_gen.get_state(), final["augment"])
     # ... and it continues: the cut evaluation first (the same deterministic result), then more env
     # steps and one more evaluated checkpoint
-    hist2 = resumed.train()
+    seen = []  # on_checkpoint: after the cut evaluation and after the new checkpoint, the history so far
+    hist2 = resumed.train(on_checkpoint=lambda h: seen.append([c["env_steps"] for c in h]))
+    assert seen == [[hist2[0]["env_steps"]], [c["env_steps"] for c in hist2]]
     assert (ck / "eval_info.json").is_file() and resumed.unevaluated is None
     assert {k: hist2[0][k] for k in ("env_steps", "success_rate", "episode_lengths", "per_episode")} == \
         {k: info[k] for k in ("env_steps", "success_rate", "episode_lengths", "per_episode")}

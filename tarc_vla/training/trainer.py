@@ -39,6 +39,7 @@ import collections
 import json
 import random
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -162,8 +163,10 @@ class Trainer:
                   f"settings, to {cfg.steps} env steps")
 
     # -------------------------------------------------------------- main loop
-    def train(self) -> list[dict]:
-        """Train until ``cfg.steps`` env steps; returns the evaluation of every checkpoint."""
+    def train(self, on_checkpoint: Callable[[list[dict]], None] | None = None) -> list[dict]:
+        """Train until ``cfg.steps`` env steps; returns the evaluation of every checkpoint.
+        ``on_checkpoint(history)`` is called after each evaluated checkpoint (e.g. to record a run's
+        progress where a later session can read it even if this one is cut short)."""
         cfg = self.cfg
         self._session = (time.time(), self.wall_time_s)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -175,6 +178,8 @@ class Trainer:
             if self.unevaluated is not None:  # evaluated on the envs before training resets them
                 self.history.append(self._evaluate(self.unevaluated, log))
                 self.unevaluated = None
+                if on_checkpoint is not None:
+                    on_checkpoint(self.history)
             obs = self.env.reset()
             ep = self._fresh_episodes(n)
             while self.env_steps < cfg.steps:
@@ -185,6 +190,8 @@ class Trainer:
                     while self.next_eval <= self.env_steps:  # advanced first: the checkpoint stores it
                         self.next_eval += cfg.eval_every
                     self.history.append(self._checkpoint_and_eval(log))
+                    if on_checkpoint is not None:
+                        on_checkpoint(self.history)
                     if self.env_steps < cfg.steps:  # a checkpoint is a clean cut: resume == uninterrupted
                         obs = self.env.reset()
                         ep = self._fresh_episodes(n)
