@@ -262,6 +262,14 @@ def _write_note(s: dict[str, Any]) -> None:
                 f"{100 * t[m]['fall_fraction']['mean']:.0f}% |" for m, v in s["probe_reference"].items()]
         out += ["", "With c = 0 the hold is free: a TARC-4 that learns like PPO-50Hz here while TARC-4 at c = 0.005 falls "
                 "shows that the cost, paid per decision while the clipped task reward is still ~0, drives the collapse."]
+        warm = next((r for r in s["probes"] if "warm-up" in r["method"]), None)
+        free = next((r for r in s["probes"] if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
+        if warm and free and warm["fall_fraction"] >= 0.5:
+            out += ["", f"Ramping c in from 0 over the first 1M env steps ({warm['method']}) does not avoid it: "
+                    f"{warm['unpenalized_reward']:.2f} unpenalised, {100 * warm['fall_fraction']:.0f}% falls. Even at c = 0 "
+                    f"the robot earns far less than c per decision this early (training episode return "
+                    f"{free['final_train_return']:.3f} after {free['env_steps']:,} env steps), so a warm-up would have to "
+                    "last until the policy walks: longer runs than this budget."]
     out += ["", "Learning curves: `go1_learning_curves.png`.", ""]
     (RESULTS / "go1_study.md").write_text("\n".join(out))
 

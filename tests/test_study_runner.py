@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.study import run_plan, write_json
+from benchmarks.study import binding_line, budget_table, run_plan, write_json
 
 STEPS = 40
 
@@ -105,8 +105,6 @@ def test_nothing_to_do_starts_nothing_and_bad_workers_is_refused(tmp_path):
 
 
 def test_binding_line_reads_each_budget_against_the_free_ratio():
-    from benchmarks.study import binding_line, budget_table
-
     rows = budget_table([{"K": 0.3, "train_ratio": 0.31, "eval_ratio": 0.28, "final_lambda": 0.008},
                          {"K": 0.5, "train_ratio": 0.40, "eval_ratio": 0.50, "final_lambda": 0.0}])
     line = binding_line(rows, 0.42, "TARC-5")
