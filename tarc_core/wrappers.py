@@ -78,6 +78,46 @@ def fixed_durations(t, fixed_hold: float):
     return ((t * q // p + 1) * p + q - 1) // q - t
 
 
+def _hold_step(carry: dict[str, Tensor], extras: dict[str, Tensor], news: dict[str, Tensor], a: Tensor, r: Tensor,
+               te: Tensor, tr: Tensor, o: Tensor, final_o: Tensor | None, priv_o: Tensor | None,
+               final_priv_o: Tensor | None, gamma: float) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor]:
+    """The wrapper's bookkeeping after one inner step with active mask ``a`` (reward ``r``, flags, observation
+    ``o``, the inner info's final / privileged observations and its per-env ``news``): the hold sums, clocks,
+    flags, last and final observations and per-env extras of every env, and the next active mask. Element-wise
+    and branch-free (a final observation absent from the inner info is never selected: no env is done then),
+    so :class:`TimeAdaptiveVecEnv` may run it compiled with the same results."""
+    c = dict(carry)
+    r = torch.where(a, r.to(torch.float64), torch.zeros_like(c["ret_disc"]))
+    te, tr = te & a, tr & a
+    c["ret_disc"] = c["ret_disc"] + c["disc"] * r
+    c["ret_sum"] = c["ret_sum"] + r
+    c["ep_return"] = c["ep_return"] + r
+    c["disc"] = torch.where(a, c["disc"] * gamma, c["disc"])
+    step = a.long()
+    c["steps"] = c["steps"] + step
+    c["t"] = c["t"] + step
+    done = te | tr
+    c["terminated"] = c["terminated"] | te
+    c["truncated"] = c["truncated"] | tr
+    c["obs"] = torch.where(a.unsqueeze(-1), o, c["obs"])
+    if final_o is not None:
+        c["final_obs"] = torch.where(done.unsqueeze(-1), final_o, c["final_obs"])
+    c["final_t"] = torch.where(done, c["t"], c["final_t"])
+    if "priv" in c:
+        c["priv"] = torch.where(a.unsqueeze(-1), priv_o, c["priv"])
+        if final_priv_o is not None:
+            c["final_priv"] = torch.where(done.unsqueeze(-1), final_priv_o, c["final_priv"])
+    out = dict(extras)
+    for key, val in news.items():
+        mask = a.reshape(a.shape[0], *([1] * (val.dim() - 1)))
+        out[key] = torch.where(mask, val, extras[key]) if key in extras else val.clone()
+    c["remaining"] = c["remaining"] - step
+    return c, out, a & ~done & (c["remaining"] > 0)
+
+
+_COMPILED_HOLD: dict[str, Any] = {}
+
+
 class TimeAdaptiveVecEnv:
     """Time-adaptive mechanism on a batched ``VecEnv``: every env holds its own u for its own duration.
 
@@ -92,11 +132,18 @@ class TimeAdaptiveVecEnv:
         time_feature: append t / T to the (and the privileged) observation.
         fixed_hold: if set, every decision holds this many steps (fixed-rate baseline; a non-integer
             hold alternates floor and ceil, module docstring).
+        compile: run the bookkeeping of every held step (:func:`_hold_step`, some 30 element-wise ops) as one
+            ``torch.compile`` kernel: the same numbers (element-wise, no reassociation), one dispatch instead
+            of thirty. None (default): follow the inner env's ``config.compile`` where it has one (the RC
+            car's compiled simulator), else off.
     """
 
     def __init__(self, env, max_hold: int, gamma: float, time_feature: bool = True,
-                 fixed_hold: float | None = None):
+                 fixed_hold: float | None = None, compile: bool | None = None):
         validate_vec_env(env)
+        if compile is None:
+            compile = bool(getattr(getattr(env, "config", None), "compile", False))
+        self.compile = bool(compile)
         self.max_hold, self.fixed_hold = _check_hold(max_hold, fixed_hold, gamma)
         self.env = env
         self.gamma = float(gamma)
@@ -163,6 +210,15 @@ class TimeAdaptiveVecEnv:
             raise ValueError(f"duration must be in 1..{self.max_hold}, got values in {lo}..{hi}")
         return d
 
+    def _hold_fn(self):
+        if not self.compile:
+            return _hold_step
+        if "hold" not in _COMPILED_HOLD:  # static shapes: one compilation per batch size and key set; no autograd
+            # (nothing here is differentiated), so that steps inside and outside torch.no_grad share the graphs
+            _COMPILED_HOLD["hold"] = torch.no_grad()(
+                torch.compile(_hold_step, dynamic=False, options={"cpp.threads": 1}))
+        return _COMPILED_HOLD["hold"]
+
     def step(self, action: Tensor, duration: Tensor | None = None):
         """One decision per env: hold ``action`` ``[N, A]`` for ``duration`` ``[N]`` steps.
 
@@ -192,35 +248,23 @@ class TimeAdaptiveVecEnv:
         # episode bookkeeping: the decision is a query at t0 (eq. 1)
         self._ep_queries += 1
         self._ep_qdisc += g ** t0.double()
+        carry = dict(disc=disc, ret_disc=ret_disc, ret_sum=ret_sum, ep_return=self._ep_return, steps=steps,
+                     t=self._t, terminated=terminated, truncated=truncated, obs=obs, final_obs=final_obs,
+                     final_t=final_t, remaining=remaining)
+        if priv is not None:
+            carry.update(priv=priv, final_priv=final_priv)
+        hold = self._hold_fn()
         while bool(active.any()):
             o, r, te, tr, inner = self.env.step(action, active)
-            a = active
-            r = torch.where(a, r.to(torch.float64), torch.zeros_like(ret_disc))
-            te, tr = te & a, tr & a
-            ret_disc += disc * r
-            ret_sum += r
-            self._ep_return += r
-            disc = torch.where(a, disc * g, disc)
-            steps += a.long()
-            self._t += a.long()
-            done = te | tr
-            terminated |= te
-            truncated |= tr
-            obs = torch.where(a.unsqueeze(-1), o, obs)
-            if bool(done.any()):
-                final_obs = torch.where(done.unsqueeze(-1), inner["final_obs"], final_obs)
-                final_t = torch.where(done, self._t, final_t)
-            if priv is not None:
-                priv = torch.where(a.unsqueeze(-1), inner["privileged_obs"], priv)
-                if bool(done.any()):
-                    final_priv = torch.where(done.unsqueeze(-1), inner["final_privileged_obs"], final_priv)
-            for key, val in inner.items():
-                if key in _OWN_KEYS or not isinstance(val, Tensor) or val.shape[:1] != (n,):
-                    continue
-                mask = a.reshape(n, *([1] * (val.dim() - 1)))
-                extras[key] = torch.where(mask, val, extras[key]) if key in extras else val.clone()
-            remaining -= a.long()
-            active = a & ~done & (remaining > 0)
+            news = {key: val for key, val in inner.items()
+                    if key not in _OWN_KEYS and isinstance(val, Tensor) and val.shape[:1] == (n,)}
+            carry, extras, active = hold(carry, extras, news, active, r, te, tr, o, inner.get("final_obs"),
+                                         inner.get("privileged_obs"), inner.get("final_privileged_obs"), g)
+        disc, ret_disc, ret_sum, steps = carry["disc"], carry["ret_disc"], carry["ret_sum"], carry["steps"]
+        terminated, truncated = carry["terminated"], carry["truncated"]
+        obs, final_obs, final_t = carry["obs"], carry["final_obs"], carry["final_t"]
+        self._ep_return, self._t = carry["ep_return"], carry["t"]
+        priv, final_priv = carry.get("priv"), carry.get("final_priv")
         done = terminated | truncated
         info: dict[str, Any] = dict(extras)
         info.update(

@@ -277,3 +277,44 @@ def test_compiled_update_matches_the_eager_one(max_hold, privileged):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5, msg=name)
     for key in ("policy_loss", "value_loss", "entropy"):
         assert math.isclose(eager.history[-1][key], comp.history[-1][key], rel_tol=1e-3, abs_tol=1e-5)
+    # the compiled step (one graph: torch.func gradient, clip, Adam) keeps torch.optim.Adam's state in its format
+    opt_e, opt_c = eager.optimizer.state_dict(), comp.optimizer.state_dict()
+    assert opt_e["param_groups"] == opt_c["param_groups"] and opt_e["state"].keys() == opt_c["state"].keys()
+    n_steps = comp.iteration * cfg.num_updates_per_batch * cfg.num_minibatches
+    for i, st in opt_e["state"].items():
+        assert st.keys() == opt_c["state"][i].keys() and float(opt_c["state"][i]["step"]) == n_steps
+        assert torch.equal(st["step"], opt_c["state"][i]["step"])
+        assert opt_c["state"][i]["step"].dtype == st["step"].dtype
+        for k in ("exp_avg", "exp_avg_sq"):
+            torch.testing.assert_close(st[k], opt_c["state"][i][k], rtol=1e-3, atol=1e-7, msg=f"{i} {k}")
+
+
+def test_compiled_update_resumes_into_the_eager_one(tmp_path):
+    """A checkpoint of the compiled update (its Adam state written into torch.optim's) resumes eagerly: the
+    eager runner continues from the same optimizer state, so the next training step matches a compiled one."""
+    cfg = _small_cfg(compile_update=True)
+    runner = PPORunner(_env(cfg), cfg, out_dir=tmp_path, progress=False)
+    runner.learn(cfg.decisions_per_training_step)
+    eager = PPORunner.from_checkpoint(tmp_path / "checkpoint.pt", _env(cfg), progress=False)
+    eager.cfg.compile_update = False
+    runner.learn(2 * cfg.decisions_per_training_step)
+    eager.learn(2 * cfg.decisions_per_training_step)
+    for (name, a), b in zip(runner.policy.state_dict().items(), eager.policy.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5, msg=name)
+
+
+def test_compiled_update_serves_every_final_index_capacity_with_one_graph(monkeypatch):
+    """final_index's padded size follows the number of ended episodes; the compiled step treats it as a dynamic
+    size, so a new capacity reuses the graph instead of recompiling the whole step (a minute for the RC car)."""
+    from torch._dynamo.utils import counters
+
+    from tarc_core.ppo import storage
+
+    cfg = _small_cfg(compile_update=True)
+    runner = PPORunner(_env(cfg), cfg, progress=False)
+    runner.learn(cfg.decisions_per_training_step)
+    graphs = counters["stats"]["unique_graphs"]
+    real = storage.capacity_for
+    monkeypatch.setattr(storage, "capacity_for", lambda count: 4 * real(count))
+    runner.learn(runner.env_steps + 1)
+    assert counters["stats"]["unique_graphs"] == graphs

@@ -202,3 +202,20 @@ def test_compiled_step_matches_eager():
         outs = [e.step(acts[t], active) for e in envs]
         torch.testing.assert_close(outs[0][0], outs[1][0], rtol=1e-4, atol=1e-4)
         torch.testing.assert_close(outs[0][1], outs[1][1], rtol=1e-4, atol=1e-5)
+
+
+def test_compiled_reset_draws_equal_the_eager_ones():
+    """With ``compile=True`` a reset's counter-based uniforms come from one compiled kernel (integer hashing
+    and an exactly rounded conversion): starts and car parameters equal the eager env's bit for bit, for
+    every number of resetting envs (dynamic shapes), in float32 and float64."""
+    from robots.rccar import env as env_mod
+
+    for dtype in ("float32", "float64"):
+        envs = [RCCarVecEnv(num_envs=9, seed=4, compile=c, dtype=dtype) for c in (False, True)]
+        for e in envs:
+            e.reset()
+        for idx in ([3], [0, 5, 8], list(range(9)), [2, 7]):
+            for e in envs:
+                e._reset_rows(torch.tensor(idx))
+            assert torch.equal(envs[0].state, envs[1].state) and torch.equal(envs[0]._param_table, envs[1]._param_table)
+    assert "reset_uniforms" in env_mod._COMPILED

@@ -254,3 +254,25 @@ def test_fractional_fixed_hold_alternates_and_averages_exactly():
     g = TimeAdaptiveWrapper(gym.make("Pendulum-v1"), max_hold=1, gamma=1.0, fixed_hold=2.5, time_feature=False)
     g.reset(seed=0)
     assert [g.step(np.zeros(1, np.float32))[4]["steps"] for _ in range(4)] == [3, 2, 3, 2]
+
+
+@pytest.mark.parametrize("privileged", [False, True])
+def test_vec_wrapper_compiled_bookkeeping_gives_the_same_numbers(privileged):
+    """``compile=True`` runs the held steps' bookkeeping through torch.compile: element-wise ops only, so every
+    returned tensor equals the eager wrapper's bit for bit (holds, sums, flags, final observations, extras)."""
+    from tarc_core import wrappers
+
+    ws = [TimeAdaptiveVecEnv(PointMassVecEnv(num_envs=6, max_episode_steps=9, privileged=privileged, seed=2),
+                             max_hold=4, gamma=0.9, compile=c) for c in (False, True)]
+    assert [w.compile for w in ws] == [False, True]
+    outs = [[w.reset(seed=2)] for w in ws]
+    g = torch.Generator().manual_seed(1)
+    for _ in range(12):
+        u, d = 2 * torch.rand(6, 1, generator=g) - 1, torch.randint(1, 5, (6,), generator=g)
+        for w, out in zip(ws, outs):
+            out.append(w.step(u, d))
+    assert "hold" in wrappers._COMPILED_HOLD
+    flat = [torch.utils._pytree.tree_leaves(o) for o in outs]
+    assert len(flat[0]) == len(flat[1])
+    for a, b in zip(*flat):
+        assert torch.equal(a, b) if isinstance(a, torch.Tensor) else a == b

@@ -124,6 +124,23 @@ def compiled_advance():
     return _COMPILED["advance"]
 
 
+def _reset_uniforms(seed: int, idx: Tensor, episodes: Tensor, dtype: torch.dtype) -> Tensor:
+    """The uniforms of a reset: ``[M, NUM_START_UNIFORMS + NUM_PARAM_UNIFORMS]`` from the streams of
+    (seed, env ``idx``, episode ``episodes``)."""
+    count = task.NUM_START_UNIFORMS + task.NUM_PARAM_UNIFORMS
+    return rng.uniforms(rng.stream_keys(seed, idx, episodes), count, dtype)
+
+
+def compiled_reset_uniforms():
+    """:func:`_reset_uniforms` (some 50 integer hash operations) as one compiled loop, dynamic in the number
+    of resetting envs. The same numbers: integer arithmetic, then an exactly rounded int-to-float conversion.
+    Always without autograd, so that resets inside and outside ``torch.no_grad`` share one graph."""
+    if "reset_uniforms" not in _COMPILED:
+        _COMPILED["reset_uniforms"] = torch.no_grad()(
+            torch.compile(_reset_uniforms, dynamic=True, options=sim.COMPILE_OPTIONS))
+    return _COMPILED["reset_uniforms"]
+
+
 class RCCarVecEnv:
     """N RC cars doing the reverse-parking drift (``tarc_core.vec_env.VecEnv``)."""
 
@@ -163,8 +180,8 @@ class RCCarVecEnv:
         m = int(idx.numel())
         if m == 0:
             return
-        keys = rng.stream_keys(self.seed, idx, self.episode[idx])
-        u = rng.uniforms(keys, task.NUM_START_UNIFORMS + task.NUM_PARAM_UNIFORMS, self.dtype)
+        draw = compiled_reset_uniforms() if self.config.compile else _reset_uniforms
+        u = draw(self.seed, idx, self.episode[idx], self.dtype)
         self.state[idx] = task.starts_from_uniforms(u[:, : task.NUM_START_UNIFORMS], self.start_distribution)
         ranges = task.DR_RANGES if self.config.domain_randomization else None
         self._param_table[idx] = task.param_table_from_uniforms(u[:, task.NUM_START_UNIFORMS :], ranges)

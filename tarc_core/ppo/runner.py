@@ -32,7 +32,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from tarc_core.lagrangian import DualAscent
 from tarc_core.logger import TrainLogger
@@ -45,6 +45,21 @@ from tarc_core.smdp import decision_query_ratio, penalize
 __all__ = ["PPORunner"]
 
 LOSS_KEYS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+_LOSS_INPUTS = ("obs", "critic_obs", "next_critic_obs", "u", "idx", "logp", "reward", "steps", "terminated",
+                "truncated")
+
+
+class _LossModule(nn.Module):
+    """``compute_ppo_loss`` of ``policy`` as a module, so that ``torch.func`` differentiates it with respect to
+    substituted parameters (``param_names``, in ``policy.parameters()`` order)."""
+
+    def __init__(self, policy: ActorCritic, cfg: PPOConfig):
+        super().__init__()
+        self.policy, self.cfg = policy, cfg
+        self.param_names = [name for name, _ in self.named_parameters()]
+
+    def forward(self, mb: dict[str, Tensor]):
+        return compute_ppo_loss(self.policy, mb, self.cfg)
 
 
 class PPORunner:
@@ -93,7 +108,8 @@ class PPORunner:
         self.history: list[dict] = []
         self._obs: Tensor | None = None
         self._critic_obs: Tensor | None = None
-        self._step: Callable[[dict[str, Tensor]], Tensor] | None = None  # the (compiled) minibatch step
+        self._step: Callable[..., Tensor] | None = None  # the compiled minibatch step (compile_update)
+        self._loss_module: _LossModule | None = None
 
     @property
     def cost(self) -> float:
@@ -159,18 +175,13 @@ class PPORunner:
         pol.obs_norm.update(storage.data["obs"])
         if pol.critic_norm is not None:
             pol.critic_norm.update(storage.data["critic_obs"])
-        if self._step is None:
-            # static kernels per final_index size; the thread count is named so that it is part of Inductor's
-            # cache key (by default a kernel compiled for 2 OpenMP threads is reused by a 1-thread process,
-            # whose loops then wait at every barrier)
-            self._step = (torch.compile(self._minibatch_step, dynamic=False,
-                                        options={"cpp.threads": torch.get_num_threads()})
-                          if cfg.compile_update else self._minibatch_step)
+        if cfg.compile_update:
+            return self._fused_update(storage)
         sums = torch.zeros(len(LOSS_KEYS), dtype=torch.float64, device=self.device)
         n_grad = 0
         for _ in range(cfg.num_updates_per_batch):
             for mb in storage.minibatches(cfg.num_minibatches, cfg.batch_size, self.generator, self.device):
-                sums += self._step(mb).double()
+                sums += self._minibatch_step(mb).double()
                 n_grad += 1
         return dict(zip(LOSS_KEYS, (sums / n_grad).tolist()))
 
@@ -182,6 +193,76 @@ class PPORunner:
         if self.cfg.max_grad_norm:
             torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.cfg.max_grad_norm)
         self.optimizer.step()
+        return torch.stack([stats[k] for k in LOSS_KEYS])
+
+    # The compiled update (``compile_update``): the same gradient steps as ``_minibatch_step``, each one graph
+    # (minibatch gather, loss, its gradient by ``torch.func``, the norm clip and Adam on the optimizer's own
+    # state tensors). Eager autograd plus ``torch.optim`` break a compiled step into six graphs whose guards,
+    # wrappers and autograd bookkeeping cost about as much as the small networks' arithmetic.
+    def _fused_update(self, storage: RolloutStorage) -> dict:
+        cfg, opt = self.cfg, self.optimizer
+        (group,) = opt.param_groups
+        if group["weight_decay"] or group["amsgrad"] or group["maximize"]:
+            raise ValueError("the compiled update implements plain Adam (no weight decay, amsgrad or maximize)")
+        params = list(self.policy.parameters())
+        step_dtype = torch.float64 if torch.get_default_dtype() == torch.float64 else torch.float32  # as torch.optim
+        for p in params:  # torch.optim.Adam's lazy state, so that its state_dict (and an eager resume) is unchanged
+            if not opt.state[p]:
+                opt.state[p] = {"step": torch.zeros((), dtype=step_dtype),
+                                "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
+                                "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format)}
+        states = [opt.state[p] for p in params]
+        if self._step is None:
+            # static kernels per final_index size; the thread count is named so that it is part of Inductor's
+            # cache key (by default a kernel compiled for 2 OpenMP threads is reused by a 1-thread process,
+            # whose loops then wait at every barrier)
+            self._loss_module = _LossModule(self.policy, cfg)
+            self._step = torch.compile(self._fused_step, dynamic=False, fullgraph=True,
+                                       options={"cpp.threads": torch.get_num_threads()})
+        data = {k: storage.data[k] for k in _LOSS_INPUTS}
+        tensors = ([p.detach() for p in params], [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states])
+        lr, (beta1, beta2), eps = float(group["lr"]), group["betas"], group["eps"]
+        t0 = int(states[0]["step"])
+        n = cfg.num_updates_per_batch * cfg.num_minibatches
+        # Adam's bias corrections in Python floats, as torch.optim computes them: sqrt(1 - beta2^t), -lr / (1 - beta1^t)
+        scalars = torch.tensor([[(1 - beta2 ** t) ** 0.5, -lr / (1 - beta1 ** t)] for t in range(t0 + 1, t0 + n + 1)],
+                               dtype=params[0].dtype, device=self.device)
+        consts = torch.tensor([1.0 - beta1, beta2, 1.0 - beta2, eps, cfg.max_grad_norm or 0.0],
+                              dtype=params[0].dtype, device=self.device)
+        sums = torch.zeros(len(LOSS_KEYS), dtype=torch.float64, device=self.device)
+        i = 0
+        for _ in range(cfg.num_updates_per_batch):
+            for ids, at in storage.minibatch_indices(cfg.num_minibatches, cfg.batch_size, self.generator, self.device):
+                # final_index's padded size changes with the number of ended episodes: one graph for every size
+                # (recompiling the whole step for a new one would take a minute)
+                torch._dynamo.mark_dynamic(at, 0)
+                sums += self._step(*tensors, data, ids, at, scalars[i], consts).double()
+                i += 1
+        torch._foreach_add_([s["step"] for s in states], float(n))
+        return dict(zip(LOSS_KEYS, (sums / n).tolist()))
+
+    def _fused_step(self, params: list[Tensor], exp_avgs: list[Tensor], exp_avg_sqs: list[Tensor],
+                    data: dict[str, Tensor], ids: Tensor, at: Tensor, scalars: Tensor, consts: Tensor) -> Tensor:
+        """One gradient step on the sequences ``ids`` of ``data`` (``at``: their ``final_index``), updating
+        ``params`` (the policy's parameters, detached) and Adam's moments in place. ``scalars``: this step's
+        sqrt(1 - beta2^t) and -lr / (1 - beta1^t); ``consts``: 1 - beta1, beta2, 1 - beta2, eps, max_grad_norm.
+        Returns the loss statistics in ``LOSS_KEYS`` order."""
+        mb = {k: v[:, ids] for k, v in data.items()}
+        mb["final_index"] = at
+        names = self._loss_module.param_names
+
+        def loss(p: list[Tensor]):
+            return torch.func.functional_call(self._loss_module, dict(zip(names, p)), (mb,))
+
+        grads, (_, stats) = torch.func.grad_and_value(loss, has_aux=True)(params)
+        if self.cfg.max_grad_norm:  # clip_grad_norm_'s operations
+            total = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+            coef = (consts[4] / (total + 1e-6)).clamp(max=1.0)
+            grads = [g * coef for g in grads]
+        for p, g, m, v in zip(params, grads, exp_avgs, exp_avg_sqs):  # torch.optim.Adam's single-tensor step
+            m.lerp_(g, consts[0])
+            v.mul_(consts[1]).addcmul_(g, g * consts[2])
+            p.add_(scalars[1] * (m / (v.sqrt() / scalars[0] + consts[3])))
         return torch.stack([stats[k] for k in LOSS_KEYS])
 
     # --- main loop ------------------------------------------------------------------------------

@@ -76,10 +76,11 @@ class RolloutStorage:
     def num_sequences(self) -> int:
         return next(iter(self.data.values())).shape[1]
 
-    def minibatches(self, num_minibatches: int, batch_size: int, generator: torch.Generator,
-                    device: torch.device) -> Iterator[dict[str, Tensor]]:
-        """One shuffled pass: ``num_minibatches`` disjoint sets of ``batch_size`` whole sequences, each with
-        its ``final_index``, padded to one capacity for the whole pass."""
+    def minibatch_indices(self, num_minibatches: int, batch_size: int, generator: torch.Generator,
+                          device: torch.device) -> Iterator[tuple[Tensor, Tensor]]:
+        """One shuffled pass: the sequence ids of ``num_minibatches`` disjoint sets of ``batch_size`` sequences
+        and each set's ``final_index``, padded to one capacity for the whole pass (a compiled update gathers
+        the minibatch itself)."""
         perm = torch.randperm(self.num_sequences, generator=generator, device=device)
         done = self.data["terminated"] | self.data["truncated"]
         used = perm[: num_minibatches * batch_size]
@@ -87,6 +88,12 @@ class RolloutStorage:
         capacity = capacity_for(int(per_mb.max()))
         for m in range(num_minibatches):
             ids = perm[m * batch_size:(m + 1) * batch_size]
+            yield ids, final_index(done[:, ids], capacity)
+
+    def minibatches(self, num_minibatches: int, batch_size: int, generator: torch.Generator,
+                    device: torch.device) -> Iterator[dict[str, Tensor]]:
+        """:meth:`minibatch_indices`' minibatches gathered: ``name=[U, batch_size, ...]`` plus ``final_index``."""
+        for ids, at in self.minibatch_indices(num_minibatches, batch_size, generator, device):
             mb = {k: v[:, ids] for k, v in self.data.items()}
-            mb["final_index"] = final_index(done[:, ids], capacity)
+            mb["final_index"] = at
             yield mb
