@@ -88,8 +88,8 @@ class Go1TrainConfig(PPOVariantConfig):
                            choices=VARIANTS)
     max_hold: int = setting(4, "TARC-i: largest hold i in 50 Hz steps; the paper uses 4, 5, 10 (default: 4)",
                             parse=int_at_least("max-hold", 1))
-    cost: float = setting(0.005, "soft constraint: query cost c per decision (default: the paper's 0.005; unused "
-                          "with --budget)", parse=nonneg_float("cost"), group="constraint")
+    cost: float = setting(0.005, "soft constraint: query cost c per decision (default: the paper's 0.005)",
+                          parse=nonneg_float("cost"), group="constraint")
     cost_warmup: int = setting(0, "soft constraint: env steps over which c ramps linearly from 0 (ours; default: 0, "
                                "the paper's constant c)", parse=int_at_least("cost-warmup", 0))
     budget: float | None = setting(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "

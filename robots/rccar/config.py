@@ -47,7 +47,7 @@ class RCCarTrainConfig(PPOVariantConfig):
                            choices=VARIANTS)
     max_hold: int = setting(4, "TARC-i: largest hold i; the paper uses 4, 5, 10 (default: 4)",
                             parse=int_at_least("max-hold", 1))
-    cost: float = setting(0.1, "soft constraint: query cost c per decision (default: 0.1; unused with --budget)",
+    cost: float = setting(0.1, "soft constraint: query cost c per decision (default: 0.1)",
                           parse=nonneg_float("cost"), group="constraint")
     budget: float | None = setting(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "
                                    "ascent (eq. 4)", parse=unit_budget, group="constraint")
