@@ -142,11 +142,12 @@ def run_one(run: Run, args, work: Path) -> dict[str, Any]:
 
     cfg = train_config(run, args, work)
     trainer = Trainer(cfg, resume=latest_checkpoint(Path(cfg.out)) is not None, progress=False)
+    base = base_info(args.base)  # read once, not at every checkpoint
 
     def record(history: list[dict], partial: bool) -> dict[str, Any]:
         rec = {
             "name": run.name, "method": run.method, "seed": run.seed, "config": {**to_dict(trainer.cfg), "out": None},
-            "base": base_info(args.base),
+            "base": base,
             "train": {"env_steps": trainer.env_steps, "decisions": trainer.decisions, "episodes": trainer.episodes,
                       "final_cost": trainer.cost, "wall_time_s": trainer.wall_time_s},  # summed over resumed sessions
             "checkpoints": [_slim(h) for h in history],
