@@ -3,13 +3,17 @@
     python -m benchmarks.go1_study run --workers 2      # resumable, built up run by run
     python -m benchmarks.go1_study aggregate            # table + plots from the committed run JSONs
     python -m benchmarks.go1_study run --steps 20000000 # extend every finished run (from its checkpoint)
+    python -m benchmarks.go1_study run --only long      # seed 1 of TARC-4 and PPO-50Hz continued to 10M steps
 
 The plan, started in this order (so a study cut short still has every part):
 
 1. seed 0 of the main comparison: PPO-50Hz, PPO-20Hz (the fixed rate matched to TARC's average in the
    paper), TARC-4 with c = 0.005 (the paper's soft constraint);
 2. the hard budget: TARC-4 with K in {0.3, 0.4, 0.6, 0.7}, dual ascent on lambda (eq. 4), seed 0;
-3. seeds 1 and 2 of the main comparison.
+3. seeds 1 and 2 of the main comparison;
+4. the longer runs (group ``long``, :data:`LONG_STEPS` env steps each): seed 1 of TARC-4 and of PPO-50Hz,
+   each continued from its main run's checkpoint (a copy: the main run's folder is left as it is), to see
+   whether TARC-4 leaves the collapse and how far both get when the budget grows; reported apart.
 
 Each run trains with ``tarc go1 train``'s code (Playground's Go1 PPO settings, domain randomisation and
 pushes on), then is scored on the three fixed 20-s scenarios of ``robots.go1.scenarios`` (the same
@@ -32,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,6 +57,8 @@ MAIN = (("PPO-50Hz", dict(variant="fixed", rate=50.0)), ("PPO-20Hz", dict(varian
         ("TARC-4", dict(variant="tarc", max_hold=4, cost=COST)))
 BUDGETS = (0.3, 0.4, 0.6, 0.7)
 BUDGET_HOLD = 4
+LONG_STEPS = 10_000_000
+LONG = (("TARC-4", 1), ("PPO-50Hz", 1))
 PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)),
           *((f"TARC-4_K{k:g}_l{COST:g}", f"TARC-4 K={k:g} lambda0={COST:g} dual lr 0.05",
              dict(variant="tarc", max_hold=4, budget=k, lambda0=COST, dual_lr=0.05)) for k in (0.3, 0.4)),
@@ -77,6 +84,8 @@ class Run:
     group: str     # "main" | "budget" | "probe"
     seed: int
     cfg: dict[str, Any]
+    steps: int | None = None      # a fixed budget for this run (None: the study's --steps)
+    continues: str | None = None  # the run whose checkpoint folder this one copies to start from
 
 
 def plan() -> list[Run]:
@@ -85,18 +94,31 @@ def plan() -> list[Run]:
     budget = [Run(f"TARC-{BUDGET_HOLD}_K{k:g}_s0", f"TARC-{BUDGET_HOLD} K={k:g}", "budget", 0,
                   dict(variant="tarc", max_hold=BUDGET_HOLD, budget=k, seed=0)) for k in BUDGETS]
     probe = [Run(f"{name}_s0", method, "probe", 0, {**kw, "seed": 0}) for name, method, kw in PROBES]
-    return main[:len(MAIN)] + budget + probe + main[len(MAIN):]
+    kw = dict(MAIN)
+    long = [Run(f"{m}_s{s}_{LONG_STEPS // 1_000_000}M", m, "long", s, {**kw[m], "seed": s}, LONG_STEPS, f"{m}_s{s}")
+            for m, s in LONG]
+    return main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long
 
 
 def _done(run: Run, steps: int) -> bool:
     p = RUNS / f"{run.name}.json"
-    return p.exists() and json.loads(p.read_text())["config"]["steps"] >= steps
+    return p.exists() and json.loads(p.read_text())["config"]["steps"] >= (run.steps or steps)
 
 
 def scenario_mean(ev: dict[str, Any], key: str) -> float:
     """A metric averaged over the scenarios of one evaluation."""
     vals = [s[key] for s in ev["scenarios"].values()]
     return float(sum(vals) / len(vals))
+
+
+def run_folder(run: Run, work: Path) -> Path:
+    """The run's checkpoint folder; a run that ``continues`` another starts from a copy of that run's
+    folder (its checkpoint and history) the first time, so the other run's own folder stays as it is."""
+    out = work / run.name
+    start = work / str(run.continues)
+    if run.continues and not out.exists() and (start / "checkpoint.pt").is_file():
+        shutil.copytree(start, out)
+    return out
 
 
 def run_one(run: Run, steps: int, envs: int, work: Path, episodes: int) -> dict[str, Any]:
@@ -106,8 +128,8 @@ def run_one(run: Run, steps: int, envs: int, work: Path, episodes: int) -> dict[
     from robots.go1.config import Go1TrainConfig
     from robots.go1.eval import evaluate
 
-    cfg = Go1TrainConfig(steps=steps, num_envs=envs, nthread=1, **run.cfg)
-    out = work / run.name
+    cfg = Go1TrainConfig(steps=run.steps or steps, num_envs=envs, nthread=1, **run.cfg)
+    out = run_folder(run, work)
     t0 = time.time()
     summary = train(SPEC, cfg, out, resume=(out / "checkpoint.pt").is_file(), progress=False)
     ev = evaluate(out, episodes=episodes, cost=COST)
@@ -173,17 +195,28 @@ def aggregate(args) -> dict[str, Any]:
                "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
                "final_train_return": r["train"]["curve"][-1]["episode_return"],
                **{k: r["summary"][k] for k in METRICS}} for r in recs if r["group"] == "probe"]
+    long = [{"method": r["method"], "seed": r["seed"], "env_steps": r["train"]["env_steps"],
+             "final_train_return": r["train"]["curve"][-1]["episode_return"], **{k: r["summary"][k] for k in METRICS},
+             "from": next(({"env_steps": m["train"]["env_steps"], **{k: m["summary"][k] for k in METRICS}}
+                           for m in main if m["method"] == r["method"] and m["seed"] == r["seed"]), None)}
+            for r in recs if r["group"] == "long"]
     reference = {m: {"env_steps": int(np.mean([r["train"]["env_steps"] for r in main if r["method"] == m])),
                      "final_train_return": float(np.mean([r["train"]["curve"][-1]["episode_return"] for r in main
                                                           if r["method"] == m]))} for m in methods}
     summary = {"methods": methods, "table": table, "by_scenario": by_scenario, "comparisons": comparisons,
-               "probes": probes, "probe_reference": reference, "budget_study": budget, "budget_note": note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
+               "probes": probes, "probe_reference": reference, "long": long, "budget_study": budget,
+               "budget_note": note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
                "paper": {"steps": PAPER_STEPS, "envs": PAPER_ENVS, **PAPER}}
     write_json(RESULTS / "go1_summary.json", summary)
     curves = {m: [r["train"]["curve"] for r in main if r["method"] == m] for m in methods}
     plot_learning_curves(curves, (("episode_return", "training episode return (unpenalised, pushes and DR on)"),
                                   ("queries_per_1000_steps", "queries per 1000 env steps")),
                          "Go1 joystick: learning curves (mean, band = min-max over seeds)", RESULTS / "go1_learning_curves.png")
+    if long:
+        plot_learning_curves({f"{r['method']} seed {r['seed']}": [r["train"]["curve"]] for r in recs if r["group"] == "long"},
+                             (("episode_return", "training episode return (unpenalised, pushes and DR on)"),
+                              ("queries_per_1000_steps", "queries per 1000 env steps")),
+                             f"Go1 joystick: longer runs ({LONG_STEPS / 1e6:g}M env steps)", RESULTS / "go1_long_curves.png")
     ref = table.get("PPO-50Hz", {}).get("unpenalized_reward")
     plot_budget(budget, (("unpenalized_reward", f"TARC-{BUDGET_HOLD}, scenario mean"),),
                 ("PPO-50Hz (mean, CI)", ref) if ref else None, "Go1: hard query budget by dual ascent (eq. 4)",
@@ -270,6 +303,18 @@ def _write_note(s: dict[str, Any]) -> None:
                     f"the robot earns far less than c per decision this early (training episode return "
                     f"{free['final_train_return']:.3f} after {free['env_steps']:,} env steps), so a warm-up would have to "
                     "last until the policy walks: longer runs than this budget."]
+    if s.get("long"):
+        out += ["", "## Longer runs", "",
+                "Each continues its main run (same seed) from that run's checkpoint; scored on the same scenarios.", "",
+                "| run | seed | env steps | final training return | unpenalised (scenarios) | penalised | "
+                "queries / 1000 steps | falls | at the main budget: unpenalised, falls |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in s["long"]:
+            f = r["from"]
+            then = f"{f['unpenalized_reward']:.2f}, {100 * f['fall_fraction']:.0f}% ({f['env_steps']:,} steps)" if f else "-"
+            out.append(f"| {r['method']} | {r['seed']} | {r['env_steps']:,} | {r['final_train_return']:.3f} | "
+                       f"{r['unpenalized_reward']:.2f} | {r['penalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} | "
+                       f"{100 * r['fall_fraction']:.0f}% | {then} |")
+        out += ["", "Learning curves: `go1_long_curves.png`."]
     out += ["", "Learning curves: `go1_learning_curves.png`.", ""]
     (RESULTS / "go1_study.md").write_text("\n".join(out))
 
@@ -282,7 +327,7 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--envs", type=int, default=ENVS, help=f"parallel envs per run (default: {ENVS})")
     r.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
     r.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES, help="episodes per scenario")
-    r.add_argument("--only", default=None, help="comma list of groups: main,budget,probe")
+    r.add_argument("--only", default=None, help="comma list of groups: main,budget,probe,long")
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     r.add_argument("--address", default=None, help="a running Ray cluster (default: a local one)")
     sub.add_parser("aggregate")

@@ -11,6 +11,9 @@ TensorBoard log its trainer wrote in the study's work folder, and reports per ru
   at the run's final chunk length (the fixed point the TD targets move towards while nothing
   succeeds; a timeout is not terminal, so it is the infinite-horizon sum, see :func:`failure_value`);
   ``q_fraction`` near 1 means the critic has converged, near 0 that it is still in its transient;
+* the critic against the data: the return that actually followed the training decisions
+  (:func:`monte_carlo_value`); a batch-mean Q far above it is overestimation (an ensemble mean at a
+  high update-to-data ratio, with few successes to fit);
 * the chunk length chosen in training episodes (first and last episodes), the SAC temperature and
   the policy entropy at the end;
 * for TARC's per-step reward, the break-even value ``-1 / (1 - gamma)``: with a critic that does not
@@ -57,6 +60,37 @@ def hold_gain(gamma: float, length: int, cost: float, value: float) -> float:
     def q(n: int) -> float:
         return -sum(gamma**j for j in range(n)) - cost + gamma**n * value
     return q(length + 1) - q(length)
+
+
+def monte_carlo_value(episodes: list[tuple[bool, int, float]], gamma: float, cost: float, reward: str) -> float:
+    """The return that actually followed each training decision, averaged over the decisions of
+    ``episodes`` (``(success, env steps, mean chunk length)`` each): what a critic fitted to this
+    data should predict for the replayed decisions on average, to set beside the batch-mean Q.
+
+    Decisions start every L steps (the episode's mean L, rounded). ``reward="step"`` (eq. 3): a
+    decision of l held steps earns ``-sum_{j<l} gamma^j - c``; ``"query"`` (DSRL): ``-1 - c``, with 0
+    for the -1 at the success query. A success ends the episode (terminal); a timeout bootstraps,
+    here with :func:`failure_value` (the policy counted as never succeeding after it). Raw units: scale
+    by the run's reward unit for success units, as for :func:`failure_value`.
+    """
+    import numpy as np
+
+    values = []
+    for success, steps, length in episodes:
+        L = max(1, int(round(length)))
+        starts = list(range(0, int(steps), L))
+        rewards = []
+        for i, t in enumerate(starts):
+            held = min(L, int(steps) - t)
+            if reward == "step":
+                rewards.append(-sum(gamma**j for j in range(held)) - cost)
+            else:
+                rewards.append((0.0 if success and i == len(starts) - 1 else -1.0) - cost)
+        tail = 0.0 if success else failure_value(gamma, L, cost, reward)
+        for j, t in enumerate(starts):
+            values.append(sum(gamma ** (starts[i] - t) * rewards[i] for i in range(j, len(starts)))
+                          + gamma ** (int(steps) - t) * tail)
+    return float(np.mean(values)) if values else float("nan")
 
 
 def critic_by_length(run_dir: Path, states: int = 512, step: int = 5) -> dict[str, Any] | None:
@@ -117,13 +151,18 @@ def run_diagnostics(rec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     cfg = rec["config"]
     success = [v for _, v in sc.get("train/success", [])]
     lengths = [v for _, v in sc.get("train/chunk_length_mean", [])]
+    steps = [v for _, v in sc.get("train/episode_length", [])]
     reward = "query" if cfg["dsrl"] else "step"
     cost = rec["train"]["final_cost"]
     final_l = float(np.mean(lengths[-5:])) if lengths else float(rec["checkpoints"][-1]["chunk_length"]["mean"])
     fixed = failure_value(cfg["sac"]["gamma"], final_l, cost, reward)
+    scale = 1.0
     if cfg.get("reward_units", "env") == "success":  # the critic learns s (G - c): its fixed point is scaled too
         unit = cfg["policy"]["fixed_length"] if reward == "query" else 1
-        fixed *= 1.0 - cfg["sac"]["gamma"] ** unit
+        scale = 1.0 - cfg["sac"]["gamma"] ** unit
+    fixed *= scale
+    episodes = list(zip([v > 0.5 for v in success], steps, lengths)) if len(success) == len(steps) == len(lengths) else []
+    mc = scale * monte_carlo_value(episodes, cfg["sac"]["gamma"], cost, reward) if episodes else float("nan")
     q = _tail(sc.get("sac/q", []))
     return {
         "name": rec["name"], "method": rec["method"], "seed": rec["seed"],
@@ -131,7 +170,7 @@ def run_diagnostics(rec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
         "train_success_rate": float(np.mean(success)) if success else float("nan"),
         "train_chunk_length_first_episodes": float(np.mean(lengths[:5])) if lengths else float("nan"),
         "train_chunk_length_last_episodes": final_l,
-        "q_final": q, "failure_value": fixed, "q_fraction": q / fixed,
+        "q_final": q, "failure_value": fixed, "q_fraction": q / fixed, "q_monte_carlo": mc,
         "q_break_even": -1.0 / (1.0 - cfg["sac"]["gamma"]) if reward == "step" else None,
         "hold_gain_final": hold_gain(cfg["sac"]["gamma"], round(final_l), cost, q) if reward == "step" else None,
         "alpha_final": _tail(sc.get("sac/alpha", [])), "entropy_final": _tail(sc.get("sac/entropy", [])),
@@ -149,7 +188,8 @@ def diagnose(work: Path) -> dict[str, Any]:
         raise SystemExit(f"vla_diagnostics: no run of {RUNS} has a TensorBoard log under {work}; "
                          "run it where `python -m benchmarks.vla_study run` ran (or pass --work)")
     keys = ("train_episodes", "train_successes", "train_success_rate", "train_chunk_length_first_episodes",
-            "train_chunk_length_last_episodes", "q_final", "failure_value", "q_fraction", "alpha_final", "entropy_final")
+            "train_chunk_length_last_episodes", "q_final", "failure_value", "q_fraction", "q_monte_carlo", "alpha_final",
+            "entropy_final")
     methods = [m for m, _, _ in METHODS if any(r["method"] == m for r in runs)]
     per_method = {}
     for m in methods:
@@ -217,10 +257,11 @@ def main(argv: list[str] | None = None) -> None:
     out = diagnose(work)
     for m, d in out["methods"].items():
         print(f"{m:12s} train successes {d['train_successes']['mean']:.1f}/{d['train_episodes']['mean']:.1f} episodes, "
-              f"Q {d['q_final']['mean']:.0f} vs never-succeeding {d['failure_value']['mean']:.0f} "
-              f"(fraction {d['q_fraction']['mean']:.2f}), L first/last episodes "
+              f"Q {d['q_final']['mean']:.3g} vs never-succeeding {d['failure_value']['mean']:.3g} "
+              f"(fraction {d['q_fraction']['mean']:.2f}) and vs the returns that followed {d['q_monte_carlo']['mean']:.3g}, "
+              f"L first/last episodes "
               f"{d['train_chunk_length_first_episodes']['mean']:.1f}/{d['train_chunk_length_last_episodes']['mean']:.1f}, "
-              f"alpha {d['alpha_final']['mean']:.2f}")
+              f"alpha {d['alpha_final']['mean']:.2g}, entropy {d['entropy_final']['mean']:.1f}")
     for r in (r for r in out["runs"] if r["critic_by_length"]):
         cb = r["critic_by_length"]
         print(f"  {r['name']}: final critic Q at L = {cb['lengths'][0]}..{cb['lengths'][-1]}: {cb['q'][0]:.1f}..{cb['q'][-1]:.1f} "

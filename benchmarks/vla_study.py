@@ -46,6 +46,16 @@ METHODS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("TARC c=20", "TARC-c20", dict(cost=20.0)),
     ("TARC K=0.03", "TARC-K0.03", dict(budget=0.03)),
 )
+PROBES: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("DSRL QF=20, critic pair", "DSRL-QF20-pair", dict(dsrl=True, qf=20, sac=dict(critic_reduction="pair"))),
+    ("DSRL QF=20, critic lcb", "DSRL-QF20-lcb", dict(dsrl=True, qf=20, sac=dict(critic_reduction="lcb"))),
+)
+"""Targeted seed-0 runs against the baseline's seed 0, reported apart from the tables: the critic's
+pessimism. DSRL averages its 10 critics; at 20 updates per decision and a sparse success, the mean
+can run far above the returns the policy gets (``benchmarks.vla_diagnostics``). ``pair`` takes the
+min of a random pair of critics in the TD target (REDQ), ``lcb`` the mean minus one std."""
+PROBE_NOTE = ("Each against the baseline's seed 0 at the same checkpoints (same seed, same evaluation episodes); "
+              "one seed each: a lead to follow with more seeds, not a result.")
 PAPER = {"pi0_call_reduction_vs_qf20": 0.38, "success_qf20": "0.96-1.0 (appendix, three tasks)"}
 
 
@@ -55,11 +65,14 @@ class Run:
     method: str   # table row, e.g. "TARC c=20"
     seed: int
     mode: dict[str, Any]
+    probe: bool = False  # a targeted run (PROBES), not a row of the tables
 
 
 def plan(seeds: list[int]) -> list[Run]:
-    """Seed 0 of every method, then seed 1, ...: a study cut short still compares every method."""
-    return [Run(f"{stem}_s{s}", m, s, mode) for s in seeds for m, stem, mode in METHODS]
+    """Seed 0 of every method, then seed 1, ...: a study cut short still compares every method; the
+    probes (seed 0) last."""
+    return ([Run(f"{stem}_s{s}", m, s, mode) for s in seeds for m, stem, mode in METHODS]
+            + [Run(f"{stem}_s0", m, 0, mode, probe=True) for m, stem, mode in PROBES if 0 in seeds])
 
 
 def _done(run: Run, steps: int) -> bool:
@@ -75,7 +88,8 @@ def _done(run: Run, steps: int) -> bool:
 
 def train_config(run: Run, args, work: Path):
     """The run's nested TrainConfig: the study's settings, then the method's mode (``dsrl``, ``qf`` =
-    the policy's fixed chunk length, ``cost`` / ``budget`` = the budget's c / K)."""
+    the policy's fixed chunk length, ``cost`` / ``budget`` = the budget's c / K, ``sac`` = SAC settings
+    over the study's)."""
     from tarc_core.settings import from_dict
     from tarc_vla.training.config import TrainConfig
 
@@ -85,10 +99,11 @@ def train_config(run: Run, args, work: Path):
     if "qf" in mode:
         policy["fixed_length"] = mode.pop("qf")
     budget = {key: mode.pop(name) for name, key in (("cost", "cost"), ("budget", "k")) if name in mode}
+    sac = {"utd": args.utd, "batch_size": args.batch_size, "warmup": args.warmup, **mode.pop("sac", {})}
     return from_dict(TrainConfig, {
         "task": args.task, "steps": args.steps, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
         "seed": run.seed, "out": str(work / run.name), **mode, "policy": policy, "budget": budget,
-        "sac": {"utd": args.utd, "batch_size": args.batch_size, "warmup": args.warmup}})
+        "sac": sac})
 
 
 def run_settings(config: dict[str, Any]) -> dict[str, Any]:
@@ -142,12 +157,12 @@ def run_one(run: Run, args, work: Path) -> dict[str, Any]:
 
     cfg = train_config(run, args, work)
     trainer = Trainer(cfg, resume=latest_checkpoint(Path(cfg.out)) is not None, progress=False)
-    base = base_info(args.base)  # read once, not at every checkpoint
+    base = base_info(args.base)  # read once for the partial records, again for the final one
 
     def record(history: list[dict], partial: bool) -> dict[str, Any]:
         rec = {
             "name": run.name, "method": run.method, "seed": run.seed, "config": {**to_dict(trainer.cfg), "out": None},
-            "base": base,
+            "base": base if partial else base_info(args.base),  # a base-eval written while the run trained counts
             "train": {"env_steps": trainer.env_steps, "decisions": trainer.decisions, "episodes": trainer.episodes,
                       "final_cost": trainer.cost, "wall_time_s": trainer.wall_time_s},  # summed over resumed sessions
             "checkpoints": [_slim(h) for h in history],
@@ -197,6 +212,28 @@ def progress_lines(partials: list[dict[str, Any]]) -> list[str]:
     for r in partials:
         out += [f"| {r['method']}, seed {r['seed']} | {c['env_steps']:,} | {c['success_rate']:.2f} | "
                 f"{fmt(c.get('deterministic_eval', {}).get('success_rate', math.nan))} | {c['pi0_calls_per_episode']:.1f} |"
+                for c in r["checkpoints"]]
+    return out + [""]
+
+
+def probe_lines(probes: list[dict[str, Any]], baseline: dict[str, Any] | None) -> list[str]:
+    """The note's section on the finished targeted runs (PROBES): every checkpoint, sampled and mode,
+    beside the baseline's seed-0 run (finished or in progress) at the same checkpoint."""
+    if not probes:
+        return []
+    ref = {c["env_steps"] // 1000: c for c in (baseline or {}).get("checkpoints", [])}
+
+    def cells(c: dict[str, Any] | None) -> str:
+        if c is None:
+            return "- | -"
+        return f"{c['success_rate']:.2f} | {fmt(c.get('deterministic_eval', {}).get('success_rate', math.nan))}"
+
+    out = ["## Targeted runs (seed 0)", "", PROBE_NOTE, "",
+           f"| run | critic reduction | env steps | success, sampled | success, mode | {BASELINE} seed 0: sampled | mode |",
+           "|---|---|---|---|---|---|---|"]
+    for r in probes:
+        red = r["config"]["sac"]["critic_reduction"]
+        out += [f"| {r['method']} | {red} | {c['env_steps']:,} | {cells(c)} | {cells(ref.get(c['env_steps'] // 1000))} |"
                 for c in r["checkpoints"]]
     return out + [""]
 
@@ -276,9 +313,14 @@ def aggregate(args) -> dict[str, Any]:
     import numpy as np
 
     recs, partials = _load(), _load(partial=True)
-    if not recs and partials:  # only runs in progress: their checkpoints, nothing to compare yet
+    targeted = {m for m, _, _ in PROBES}
+    probes, recs = [r for r in recs if r["method"] in targeted], [r for r in recs if r["method"] not in targeted]
+    baseline = next((r for r in recs + partials if r["name"] == f"{dict((m, st) for m, st, _ in METHODS)[BASELINE]}_s0"),
+                    None)
+    if not recs and (partials or probes):  # only runs in progress (or probes): nothing to compare yet
         RESULTS.mkdir(parents=True, exist_ok=True)
-        (RESULTS / "vla_study.md").write_text("\n".join([NOTE_TITLE, "", NOTE_SOURCE, ""] + progress_lines(partials)))
+        (RESULTS / "vla_study.md").write_text("\n".join([NOTE_TITLE, "", NOTE_SOURCE, ""] + probe_lines(probes, baseline)
+                                                        + progress_lines(partials)))
         print((RESULTS / "vla_study.md").read_text())
         return {"runs": 0, "in_progress": [r["name"] for r in partials]}
     if not recs:
@@ -335,7 +377,7 @@ def aggregate(args) -> dict[str, Any]:
     write_json(RESULTS / "vla_summary.json", summary)
     _plot_figure5(methods, summary)
     _plot_chunk_lengths(recs)
-    _write_note(summary)
+    _write_note(summary, probe_lines(probes, baseline))
     print((RESULTS / "vla_study.md").read_text())
     return summary
 
@@ -492,7 +534,7 @@ NOTE_TITLE = "# VLA study: TARC vs fixed-frequency DSRL on LIBERO task 57 (CPU, 
 NOTE_SOURCE = "Generated by `python -m benchmarks.vla_study aggregate` from `benchmarks/results/vla_runs/*.json`."
 
 
-def _write_note(s: dict[str, Any]) -> None:
+def _write_note(s: dict[str, Any], targeted: list[str] = ()) -> None:
     out = [NOTE_TITLE, "", NOTE_SOURCE, "", f"**Budget.** {s['budget_note']}.", ""]
     for b in s["base"]:
         if "success_rate_iid_noise" in b:
@@ -546,7 +588,7 @@ def _write_note(s: dict[str, Any]) -> None:
             "pi0 calls per episode over training), `vla_chunk_length.png` (L within episodes, distribution of L); "
             "training signals (successful training episodes, the critic against its fixed point and over L): "
             "`vla_diagnostics.json` / `.png` from `python -m benchmarks.vla_diagnostics`.", ""]
-    out += progress_lines(_load(partial=True))
+    out += list(targeted) + progress_lines(_load(partial=True))
     (RESULTS / "vla_study.md").write_text("\n".join(out))
 
 
@@ -591,7 +633,7 @@ def main(argv: list[str] | None = None) -> None:
                 p.error(f"--{k.replace('_', '-')} must be >= 1, got {getattr(args, k)}")
         if not args.seeds:
             p.error("--seeds needs at least one seed")
-        stems = {stem for _, stem, _ in METHODS}
+        stems = {stem for _, stem, _ in METHODS + PROBES}
         bad = [x for x in (args.only.split(",") if args.only else []) if x not in stems]
         if bad:
             p.error(f"--only {','.join(bad)} is unknown; allowed: {', '.join(sorted(stems))}")

@@ -9,7 +9,7 @@ import benchmarks.go1_study as study
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 4
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 4 + 2
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
@@ -20,6 +20,23 @@ def test_plan_starts_with_seed_zero_of_every_part():
     assert cfg["TARC-4_K0.3_s0"] == dict(variant="tarc", max_hold=4, budget=0.3, seed=0)
     assert cfg["TARC-4_K0.3_l0.005_s0"] == dict(variant="tarc", max_hold=4, budget=0.3, lambda0=0.005, dual_lr=0.05,
                                                 seed=0)
+    # the longer runs come last, continue seed 1 of their main run, and have their own budget
+    long = [r for r in runs if r.group == "long"]
+    assert runs[-2:] == long and [r.name for r in long] == ["TARC-4_s1_10M", "PPO-50Hz_s1_10M"]
+    assert [(r.continues, r.steps) for r in long] == [("TARC-4_s1", 10_000_000), ("PPO-50Hz_s1", 10_000_000)]
+    assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"] and all(r.steps is None for r in runs[:-2])
+
+
+def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
+    run = next(r for r in study.plan() if r.name == "TARC-4_s1_10M")
+    assert study.run_folder(run, tmp_path) == tmp_path / run.name and not (tmp_path / run.name).exists()
+    (tmp_path / "TARC-4_s1").mkdir()
+    (tmp_path / "TARC-4_s1" / "checkpoint.pt").write_bytes(b"2M")
+    out = study.run_folder(run, tmp_path)
+    assert (out / "checkpoint.pt").read_bytes() == b"2M"
+    (out / "checkpoint.pt").write_bytes(b"10M")  # the copy trains on; the main run keeps its checkpoint
+    assert study.run_folder(run, tmp_path) == out and (out / "checkpoint.pt").read_bytes() == b"10M"
+    assert (tmp_path / "TARC-4_s1" / "checkpoint.pt").read_bytes() == b"2M"
 
 
 def _record(name, method, group, seed, reward, queries, budget=None, ratio=0.5):
@@ -46,6 +63,7 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     probe = _record("TARC-4_c0_s0", "TARC-4 c=0", "probe", 0, 12.0, 700)
     probe["config"]["cost"] = 0.0
     recs.append(probe)
+    recs.append(_record("TARC-4_s1_10M", "TARC-4", "long", 1, 29.0, 350))
     for r in recs:
         (tmp_path / "go1_runs" / f"{r['name']}.json").write_text(json.dumps(r))
     s = study.aggregate(argparse.Namespace())
@@ -60,3 +78,9 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
     assert "| TARC-4 c=0 | 0 | 6,000 | 5.000 | 13.00 | 700 | 0% |" in md
     assert (tmp_path / "go1_learning_curves.png").stat().st_size > 0 and (tmp_path / "go1_budget.png").stat().st_size > 0
+    # the longer run is reported apart, next to its main run at the main budget, and kept out of the table
+    assert len(s["table"]["TARC-4"]["unpenalized_reward"]["seeds"]) == 3
+    (lr,) = s["long"]
+    assert lr["unpenalized_reward"] == 30.0 and abs(lr["from"]["unpenalized_reward"] - 31.15) < 1e-9
+    assert "| TARC-4 | 1 | 6,000 | 5.000 | 30.00 | " in md and "| 31.15, 0% (6,000 steps) |" in md
+    assert (tmp_path / "go1_long_curves.png").stat().st_size > 0

@@ -27,6 +27,25 @@ def test_longer_holds_pay_only_below_the_break_even_value(length):
     assert vla_diagnostics.hold_gain(gamma, length, cost, -1000.0) == pytest.approx(0.0, abs=1e-9)
 
 
+@pytest.mark.parametrize("reward, cost, length", [("step", 20.0, 20), ("step", 0.0, 7), ("query", 0.0, 20)])
+def test_a_timed_out_episode_is_worth_the_never_succeeding_value_from_every_decision(reward, cost, length):
+    fixed = vla_diagnostics.failure_value(0.999, length, cost, reward)
+    assert vla_diagnostics.monte_carlo_value([(False, 20 * length, length)] * 3, 0.999, cost, reward) == pytest.approx(fixed)
+
+
+def test_the_return_after_each_decision_of_a_success():
+    g = 0.999
+    # DSRL: three queries, the third succeeds (reward 0): G = -1 - g^20, -1, 0
+    assert vla_diagnostics.monte_carlo_value([(True, 60, 20)], g, 0.0, "query") == pytest.approx((-2 - g**20) / 3)
+    # eq. 3 without cost, success at step 50 with holds of 20: G_t = -(1 - g^(50 - t)) / (1 - g) at t = 0, 20, 40
+    want = sum(-(1 - g ** (50 - t)) / (1 - g) for t in (0, 20, 40)) / 3
+    assert vla_diagnostics.monte_carlo_value([(True, 50, 20)], g, 0.0, "step") == pytest.approx(want)
+    # a success is worth more than a timeout, decision by decision, and the mean weights decisions
+    fail = vla_diagnostics.monte_carlo_value([(False, 400, 20)], g, 0.0, "query")
+    both = vla_diagnostics.monte_carlo_value([(True, 60, 20), (False, 400, 20)], g, 0.0, "query")
+    assert both == pytest.approx((3 * (-2 - g**20) / 3 + 20 * fail) / 23) and fail < both
+
+
 def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     from torch.utils.tensorboard import SummaryWriter
 
@@ -41,6 +60,7 @@ def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     for i, (succ, L) in enumerate([(0, 30), (1, 28), (0, 20), (0, 10), (1, 10), (0, 10), (0, 10)]):
         w.add_scalar("train/success", succ, 100 * (i + 1))
         w.add_scalar("train/chunk_length_mean", L, 100 * (i + 1))
+        w.add_scalar("train/episode_length", 100 if succ else 400, 100 * (i + 1))
     for step in range(1, 31):
         w.add_scalar("sac/q", -10.0 * step, 25 * step)
         w.add_scalar("sac/alpha", 0.5, 25 * step)
@@ -54,6 +74,8 @@ def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     assert r["q_final"] == pytest.approx(-10.0 * (11 + 30) / 2)  # mean of the last 20 logged points
     fixed = vla_diagnostics.failure_value(0.999, 12.0, 20.0, "step")
     assert r["failure_value"] == pytest.approx(fixed) and r["q_fraction"] == pytest.approx(r["q_final"] / fixed)
+    episodes = [(bool(succ), 100 if succ else 400, L) for succ, L in [(0, 30), (1, 28), (0, 20), (0, 10), (1, 10), (0, 10), (0, 10)]]
+    assert r["q_monte_carlo"] == pytest.approx(vla_diagnostics.monte_carlo_value(episodes, 0.999, 20.0, "step"))
     assert r["alpha_final"] == 0.5 and r["entropy_final"] == -3.0
     assert r["q_break_even"] == pytest.approx(-1000.0)  # TARC's per-step reward at gamma = 0.999
     assert r["hold_gain_final"] == pytest.approx(vla_diagnostics.hold_gain(0.999, 12, 20.0, r["q_final"]))

@@ -62,9 +62,24 @@ def results(tmp_path, monkeypatch):
 def test_plan_starts_every_method_before_the_next_seed():
     runs = vla_study.plan([0, 1, 2])
     assert [r.method for r in runs[:4]] == [m for m, _, _ in vla_study.METHODS]
-    assert {r.seed for r in runs[:4]} == {0} and len({r.name for r in runs}) == 12
+    assert {r.seed for r in runs[:4]} == {0} and len({r.name for r in runs}) == 12 + len(vla_study.PROBES)
     modes = {r.method: r.mode for r in runs}
     assert modes["DSRL QF=20"] == {"dsrl": True, "qf": 20} and modes["TARC K=0.03"] == {"budget": 0.03}
+    probes = [r for r in runs if r.probe]  # the targeted runs come last, seed 0 only, and not without seed 0
+    assert runs[-len(probes):] == probes and [r.name for r in probes] == ["DSRL-QF20-pair_s0", "DSRL-QF20-lcb_s0"]
+    assert not any(r.probe for r in vla_study.plan([1, 2]))
+
+
+def test_a_probe_changes_only_its_sac_setting(tmp_path):
+    import argparse
+
+    args = argparse.Namespace(base="tiny", encoder="prefix", noise="tiled", init_std=0.5, task=57, steps=100,
+                              eval_every=50, eval_episodes=2, utd=3, batch_size=8, warmup=5)
+    runs = {r.name: r for r in vla_study.plan([0])}
+    base, pair = (vla_study.train_config(runs[n], args, tmp_path) for n in ("DSRL-QF20_s0", "DSRL-QF20-pair_s0"))
+    assert base.sac.critic_reduction == "mean" and pair.sac.critic_reduction == "pair"
+    assert (pair.sac.utd, pair.sac.batch_size, pair.sac.warmup) == (3, 8, 5) and pair.dsrl and pair.policy.fixed_length == 20
+    assert runs["DSRL-QF20-pair_s0"].mode["sac"] == {"critic_reduction": "pair"}  # the plan itself is not consumed
 
 
 def test_episode_metrics_measure_spread_within_episodes():
@@ -130,6 +145,23 @@ def test_a_partial_record_is_not_done_and_shows_as_in_progress(results):
     assert "| DSRL QF=20, seed 0 | 1,000 | 0.20 |" in (results / "vla_study.md").read_text()
     (vla_study.RUNS / "DSRL-QF20_s0.json").write_text(json.dumps({k: v for k, v in partial.items() if k != "partial"}))
     assert vla_study._done(run, 2000)
+
+
+def test_a_finished_probe_is_reported_beside_the_baseline_seed_and_kept_out_of_the_tables(results):
+    base = {**_record("DSRL QF=20", 0, [2, 4], [20, 20]), "name": "DSRL-QF20_s0"}
+    probe = {**_record("DSRL QF=20, critic pair", 0, [3, 7], [20, 20]), "name": "DSRL-QF20-pair_s0"}
+    tarc = _record("TARC c=20", 0, [3, 5], [40, 40])
+    for r in (base, probe, tarc):
+        _evaluate_both_ways(r)
+    probe["config"]["sac"]["critic_reduction"] = "pair"
+    vla_study.RUNS.mkdir(parents=True)
+    for r in (base, probe, tarc):
+        (vla_study.RUNS / f"{r['name']}.json").write_text(json.dumps(r))
+    s = vla_study.aggregate(None)
+    assert s["methods"] == ["DSRL QF=20", "TARC c=20"] and s["runs"] == 2
+    md = (results / "vla_study.md").read_text()
+    assert "## Targeted runs (seed 0)" in md
+    assert "| DSRL QF=20, critic pair | pair | 2,000 | 0.70 | 0.60 | 0.40 | 0.60 |" in md
 
 
 def test_aggregate_without_runs_says_what_to_do(results):
@@ -275,3 +307,35 @@ def test_base_info_keys_every_base_eval_file_by_its_name(tmp_path):
                                                        "length": 20, "episodes_per_seed": 10, "noise_name": "x"}))
     assert vla_study.base_info(str(base))["success_rate_by_noise"] == {"iid": 0.2, "tanh-tiled": 0.07,
                                                                         "tanh-tiled_std0.5": 0.13}
+
+
+def test_the_final_record_reads_a_base_eval_written_while_the_run_trained(results, tmp_path, monkeypatch):
+    """The partial records keep the base as it was at the start; the final one reads it again, so a
+    ``tarc-vla base-eval`` run alongside the training reaches the run's table row."""
+    import argparse
+
+    import tarc_vla.training.trainer as trainer_mod
+
+    base = tmp_path / "base57"
+    base.mkdir()
+
+    class Recorded(trainer_mod.Trainer):  # the real trainer's bookkeeping, without its 10 s of set-up
+        def __init__(self, cfg, resume=False, progress=True):
+            self.cfg, self.env_steps, self.decisions, self.episodes, self.cost, self.wall_time_s = cfg, 10, 1, 0, 0.0, 1.0
+
+        def train(self, on_checkpoint=None):
+            history = [{"env_steps": 10, "success_rate": 0.5}]
+            on_checkpoint(history)
+            (base / "base_eval_zero.json").write_text(json.dumps({"success_rate": 0.4}))
+            return history
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(trainer_mod, "Trainer", Recorded)
+    args = argparse.Namespace(base=str(base), encoder="prefix", noise="tiled", init_std=0.5, task=57, steps=10,
+                              eval_every=10, eval_episodes=1, utd=1, batch_size=4, warmup=1)
+    run = next(r for r in vla_study.plan([0]) if r.name == "DSRL-QF20_s0")
+    rec = vla_study.run_one(run, args, tmp_path / "work")
+    assert rec["base"]["success_rate_by_noise"] == {"zero": 0.4} and rec["base"]["success_rate_zero_noise"] == 0.4
+    assert "partial" not in json.loads((vla_study.RUNS / "DSRL-QF20_s0.json").read_text())
