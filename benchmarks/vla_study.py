@@ -207,12 +207,20 @@ def progress_lines(partials: list[dict[str, Any]]) -> list[str]:
     """The note's section on runs still in progress: every evaluated checkpoint, sampled and mode."""
     if not partials:
         return []
-    out = ["## Runs in progress", "", "Their partial records, left out of every table and test until the run ends.", "",
-           "| run | env steps | success, sampled | success, mode | pi0 calls / episode (sampled) |", "|---|---|---|---|---|"]
+    out = ["## Runs in progress", "", "Their partial records, left out of every table and test until the run ends. "
+           "The base's success under the same noise as each evaluation (`tarc-vla base-eval`) where measured.", "",
+           "| run | env steps | success, sampled | base, same noise | success, mode | base, zero noise | "
+           "pi0 calls / episode (sampled) |", "|---|---|---|---|---|---|---|"]
     for r in partials:
-        out += [f"| {r['method']}, seed {r['seed']} | {c['env_steps']:,} | {c['success_rate']:.2f} | "
-                f"{fmt(c.get('deterministic_eval', {}).get('success_rate', math.nan))} | {c['pi0_calls_per_episode']:.1f} |"
-                for c in r["checkpoints"]]
+        by_noise, std = r["base"].get("success_rate_by_noise", {}), r["config"].get("policy", {}).get("init_std", 1.0)
+
+        def base(ev: dict[str, Any]) -> str:
+            v = by_noise.get(base_noise_key(ev.get("base_noise"), std))
+            return "-" if v is None else f"{v:.2f}"
+
+        out += [f"| {r['method']}, seed {r['seed']} | {c['env_steps']:,} | {c['success_rate']:.2f} | {base(c)} | "
+                f"{fmt(c.get('deterministic_eval', {}).get('success_rate', math.nan))} | {base(c.get('deterministic_eval', {}))} | "
+                f"{c['pi0_calls_per_episode']:.1f} |" for c in r["checkpoints"]]
     return out + [""]
 
 

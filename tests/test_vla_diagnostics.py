@@ -84,6 +84,10 @@ def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     saved = json.loads((tmp_path / "results" / "vla_diagnostics.json").read_text())
     assert saved["runs"][0]["train_successes"] == 2 and "curves" not in saved["runs"][0]
     assert (tmp_path / "results" / "vla_diagnostics.png").stat().st_size > 0
+    md = (tmp_path / "results" / "vla_diagnostics.md").read_text()
+    assert f"| TARC-c20_s0 | 0 | 7 | 2 | {r['q_final']:.3g} | {r['q_monte_carlo']:.3g} |" in md
+    gap = (r["q_final"] - r["q_monte_carlo"]) / abs(fixed)
+    assert ("overestimation" in md) == (gap > 0.25) and "temperature fell" not in md  # no initial temperature logged
 
 
 def test_without_logs_it_says_where_to_run(tmp_path, monkeypatch, capsys):

@@ -138,7 +138,12 @@ def test_a_partial_record_is_not_done_and_shows_as_in_progress(results):
     assert not vla_study._done(run, 2000)
     assert vla_study.aggregate(None) == {"runs": 0, "in_progress": [partial["name"]]}
     md = (results / "vla_study.md").read_text()
-    assert "## Runs in progress" in md and "| DSRL QF=20, seed 0 | 2,000 | 0.40 | 0.60 | 2.0 |" in md
+    assert "## Runs in progress" in md and "| DSRL QF=20, seed 0 | 2,000 | 0.40 | - | 0.60 | - | 2.0 |" in md
+    # with the base measured under both noises, each evaluation stands beside its own reference
+    partial["base"]["success_rate_by_noise"] = {"tanh-tiled": 0.1, "zero": 0.3}
+    (vla_study.RUNS / "DSRL-QF20_s0.json").write_text(json.dumps(partial))
+    vla_study.aggregate(None)
+    assert "| DSRL QF=20, seed 0 | 2,000 | 0.40 | 0.10 | 0.60 | 0.30 | 2.0 |" in (results / "vla_study.md").read_text()
     (vla_study.RUNS / "TARC-c20_s0.json").write_text(json.dumps(_record("TARC c=20", 0, [3, 5], [40, 40])))
     summary = vla_study.aggregate(None)
     assert summary["methods"] == ["TARC c=20"] and summary["runs"] == 1  # the partial run is not in the tables
