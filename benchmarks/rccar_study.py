@@ -364,9 +364,9 @@ def _reading_rates(s: dict[str, Any]) -> list[str]:
                      f"iterations ({it.get('TARC-4', 0):.0f} vs {it.get('PPO-7.5Hz', 0):.0f}); on the training starts it "
                      f"reaches {a['mean']:.1f} against {c['mean']:.1f} (permutation p = {p:.3f}): {why}.")
     b = s.get("budget_study") or []
+    free = next((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
     if b and all(r["train_ratio"] < r["K"] for r in b):
         n_it = round(s["ppo_iterations"].get(f"TARC-{BUDGET_HOLD}", 0)) or "few"
-        free = next((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
         reason = (f"with c = 0, TARC-{BUDGET_HOLD} queries at a ratio of {free['train_ratio']:.3f} (training), "
                   + ("below every K of the sweep, so none of them can bind" if free["train_ratio"] < min(r["K"] for r in b)
                      else "so the budgets below it should bind") if free else
@@ -376,7 +376,6 @@ def _reading_rates(s: dict[str, Any]) -> list[str]:
                      f"eq. 1 holds with slack) instead of tracking it: over ~{n_it} dual updates lambda falls (to 0 for "
                      f"K >= 0.6); {reason}." + ("" if tracked else " The paper's tracking (within 5%, shown on the Go1) "
                                                "needs a task whose reward pays for querying more than K."))
-    free = next((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
     if b and free:
         lines.append(binding_line(b, free["train_ratio"], f"TARC-{BUDGET_HOLD}"))
     started = [r for r in s.get("probes", []) if r["K"] is not None and r["lambda0"] > 0]
