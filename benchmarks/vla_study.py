@@ -88,8 +88,8 @@ def _done(run: Run, steps: int) -> bool:
 
 def train_config(run: Run, args, work: Path):
     """The run's nested TrainConfig: the study's settings, then the method's mode (``dsrl``, ``qf`` =
-    the policy's fixed chunk length, ``cost`` / ``budget`` = the budget's c / K, ``sac`` = SAC settings
-    over the study's)."""
+    the policy's fixed chunk length, ``cost`` / ``budget`` = the budget's c / K, ``sac`` / ``policy`` =
+    SAC / policy settings over the study's)."""
     from tarc_core.settings import from_dict
     from tarc_vla.training.config import TrainConfig
 
@@ -98,6 +98,7 @@ def train_config(run: Run, args, work: Path):
               "device": "cpu"}
     if "qf" in mode:
         policy["fixed_length"] = mode.pop("qf")
+    policy.update(mode.pop("policy", {}))
     budget = {key: mode.pop(name) for name, key in (("cost", "cost"), ("budget", "k")) if name in mode}
     sac = {"utd": args.utd, "batch_size": args.batch_size, "warmup": args.warmup, **mode.pop("sac", {})}
     return from_dict(TrainConfig, {
@@ -236,13 +237,14 @@ def probe_lines(probes: list[dict[str, Any]], baseline: dict[str, Any] | None) -
             return "- | -"
         return f"{c['success_rate']:.2f} | {fmt(c.get('deterministic_eval', {}).get('success_rate', math.nan))}"
 
+    changed = {m: ", ".join(f"{k} = {v}" for part in ("sac", "policy") for k, v in mode.get(part, {}).items())
+               for m, _, mode in PROBES}
     out = ["## Targeted runs (seed 0)", "", PROBE_NOTE, "",
-           f"| run | critic reduction | env steps | success, sampled | success, mode | {BASELINE} seed 0: sampled | mode |",
+           f"| run | setting | env steps | success, sampled | success, mode | {BASELINE} seed 0: sampled | mode |",
            "|---|---|---|---|---|---|---|"]
     for r in probes:
-        red = r["config"]["sac"]["critic_reduction"]
-        out += [f"| {r['method']} | {red} | {c['env_steps']:,} | {cells(c)} | {cells(ref.get(c['env_steps'] // 1000))} |"
-                for c in r["checkpoints"]]
+        out += [f"| {r['method']} | {changed.get(r['method'], '')} | {c['env_steps']:,} | {cells(c)} | "
+                f"{cells(ref.get(c['env_steps'] // 1000))} |" for c in r["checkpoints"]]
     return out + [""]
 
 

@@ -80,6 +80,9 @@ def test_a_probe_changes_only_its_sac_setting(tmp_path):
     assert base.sac.critic_reduction == "mean" and pair.sac.critic_reduction == "pair"
     assert (pair.sac.utd, pair.sac.batch_size, pair.sac.warmup) == (3, 8, 5) and pair.dsrl and pair.policy.fixed_length == 20
     assert runs["DSRL-QF20-pair_s0"].mode["sac"] == {"critic_reduction": "pair"}  # the plan itself is not consumed
+    spread = vla_study.Run("x_s0", "x", 0, {"dsrl": True, "qf": 20, "policy": {"init_std": 0.25}}, probe=True)
+    cfg = vla_study.train_config(spread, args, tmp_path)
+    assert cfg.policy.init_std == 0.25 and cfg.policy.noise_shape == "tiled" and cfg.policy.fixed_length == 20
 
 
 def test_episode_metrics_measure_spread_within_episodes():
@@ -166,7 +169,7 @@ def test_a_finished_probe_is_reported_beside_the_baseline_seed_and_kept_out_of_t
     assert s["methods"] == ["DSRL QF=20", "TARC c=20"] and s["runs"] == 2
     md = (results / "vla_study.md").read_text()
     assert "## Targeted runs (seed 0)" in md
-    assert "| DSRL QF=20, critic pair | pair | 2,000 | 0.70 | 0.60 | 0.40 | 0.60 |" in md
+    assert "| DSRL QF=20, critic pair | critic_reduction = pair | 2,000 | 0.70 | 0.60 | 0.40 | 0.60 |" in md
 
 
 def test_aggregate_without_runs_says_what_to_do(results):
