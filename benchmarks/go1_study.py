@@ -3,7 +3,7 @@
     python -m benchmarks.go1_study run --workers 2      # resumable, built up run by run
     python -m benchmarks.go1_study aggregate            # table + plots from the committed run JSONs
     python -m benchmarks.go1_study run --steps 20000000 # extend every finished run (from its checkpoint)
-    python -m benchmarks.go1_study run --only long      # seed 1 of TARC-4 and PPO-50Hz continued to 10M steps
+    python -m benchmarks.go1_study run --only long      # seed 1 of PPO-50Hz, TARC-4 and PPO-20Hz continued to 10M steps
 
 The plan, started in this order (so a study cut short still has every part):
 
@@ -11,9 +11,10 @@ The plan, started in this order (so a study cut short still has every part):
    paper), TARC-4 with c = 0.005 (the paper's soft constraint);
 2. the hard budget: TARC-4 with K in {0.3, 0.4, 0.6, 0.7}, dual ascent on lambda (eq. 4), seed 0;
 3. seeds 1 and 2 of the main comparison;
-4. the longer runs (group ``long``, :data:`LONG_STEPS` env steps each): seed 1 of TARC-4 and of PPO-50Hz,
-   each continued from its main run's checkpoint (a copy: the main run's folder is left as it is), to see
-   whether TARC-4 leaves the collapse and how far both get when the budget grows; reported apart.
+4. the longer runs (group ``long``, :data:`LONG_STEPS` env steps each): seed 1 of PPO-50Hz (the slowest,
+   so first), TARC-4 and PPO-20Hz, each continued from its main run's checkpoint where that is still on
+   disk (a copy: the main run's folder is left as it is; otherwise from scratch, the same seed), to see
+   whether TARC-4 leaves the collapse and how far each gets when the budget grows; reported apart.
 
 Each run trains with ``tarc go1 train``'s code (Playground's Go1 PPO settings, domain randomisation and
 pushes on), then is scored on the three fixed 20-s scenarios of ``robots.go1.scenarios`` (the same
@@ -58,7 +59,7 @@ MAIN = (("PPO-50Hz", dict(variant="fixed", rate=50.0)), ("PPO-20Hz", dict(varian
 BUDGETS = (0.3, 0.4, 0.6, 0.7)
 BUDGET_HOLD = 4
 LONG_STEPS = 10_000_000
-LONG = (("TARC-4", 1), ("PPO-50Hz", 1))
+LONG = (("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1))
 PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)),
           *((f"TARC-4_K{k:g}_l{COST:g}", f"TARC-4 K={k:g} lambda0={COST:g} dual lr 0.05",
              dict(variant="tarc", max_hold=4, budget=k, lambda0=COST, dual_lr=0.05)) for k in (0.3, 0.4)),
@@ -147,9 +148,24 @@ def run_one(run: Run, steps: int, envs: int, work: Path, episodes: int) -> dict[
     return record
 
 
+def select(runs: list[Run], only: str | None) -> list[Run]:
+    """The runs ``--only`` names: groups (in plan order) and run names (in the order given, so a long run
+    can be started first); every run when ``only`` is empty. An unknown name is a one-line error."""
+    if not only:
+        return runs
+    names = [n.strip() for n in only.split(",") if n.strip()]
+    groups, by_name = {r.group for r in runs}, {r.name: r for r in runs}
+    bad = [n for n in names if n not in groups and n not in by_name]
+    if bad:
+        raise SystemExit(f"go1_study: --only {bad[0]!r} is neither a group ({', '.join(sorted(groups))}) nor a run "
+                         f"name of the plan (e.g. {runs[-1].name})")
+    chosen = [by_name[n] for n in names if n in by_name]
+    return chosen + [r for r in runs if r.group in names and r not in chosen]
+
+
 def run_all(args) -> None:
     work = Path(args.work).expanduser()
-    runs = [r for r in plan() if not args.only or r.group in args.only.split(",")]
+    runs = select(plan(), args.only)
 
     def describe(rec: dict[str, Any]) -> str:
         s = rec["summary"]
@@ -305,7 +321,8 @@ def _write_note(s: dict[str, Any]) -> None:
                     "last until the policy walks: longer runs than this budget."]
     if s.get("long"):
         out += ["", "## Longer runs", "",
-                "Each continues its main run (same seed) from that run's checkpoint; scored on the same scenarios.", "",
+                "Each trains its main run's seed and settings on to the longer budget (from that run's checkpoint where "
+                "it was still on disk, else from the start); scored on the same scenarios.", "",
                 "| run | seed | env steps | final training return | unpenalised (scenarios) | penalised | "
                 "queries / 1000 steps | falls | at the main budget: unpenalised, falls |", "|---|---|---|---|---|---|---|---|---|"]
         for r in s["long"]:
@@ -327,7 +344,8 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--envs", type=int, default=ENVS, help=f"parallel envs per run (default: {ENVS})")
     r.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
     r.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES, help="episodes per scenario")
-    r.add_argument("--only", default=None, help="comma list of groups: main,budget,probe,long")
+    r.add_argument("--only", default=None, help="comma list of groups (main,budget,probe,long) "
+                   "and/or run names (started in the order given, e.g. PPO-50Hz_s1_10M,PPO-50Hz_s2)")
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     r.add_argument("--address", default=None, help="a running Ray cluster (default: a local one)")
     sub.add_parser("aggregate")

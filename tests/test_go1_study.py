@@ -3,13 +3,15 @@
 import argparse
 import json
 
+import pytest
+
 import benchmarks.go1_study as study
 
 
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 4 + 2
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 4 + 3
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
@@ -22,9 +24,9 @@ def test_plan_starts_with_seed_zero_of_every_part():
                                                 seed=0)
     # the longer runs come last, continue seed 1 of their main run, and have their own budget
     long = [r for r in runs if r.group == "long"]
-    assert runs[-2:] == long and [r.name for r in long] == ["TARC-4_s1_10M", "PPO-50Hz_s1_10M"]
-    assert [(r.continues, r.steps) for r in long] == [("TARC-4_s1", 10_000_000), ("PPO-50Hz_s1", 10_000_000)]
-    assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"] and all(r.steps is None for r in runs[:-2])
+    assert runs[-3:] == long and [r.name for r in long] == ["PPO-50Hz_s1_10M", "TARC-4_s1_10M", "PPO-20Hz_s1_10M"]
+    assert [(r.continues, r.steps) for r in long] == [(f"{m}_s1", 10_000_000) for m in ("PPO-50Hz", "TARC-4", "PPO-20Hz")]
+    assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"] and all(r.steps is None for r in runs[:-3])
 
 
 def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
@@ -84,3 +86,13 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert lr["unpenalized_reward"] == 30.0 and abs(lr["from"]["unpenalized_reward"] - 31.15) < 1e-9
     assert "| TARC-4 | 1 | 6,000 | 5.000 | 30.00 | " in md and "| 31.15, 0% (6,000 steps) |" in md
     assert (tmp_path / "go1_long_curves.png").stat().st_size > 0
+
+
+def test_only_selects_groups_and_named_runs_in_the_order_given():
+    runs = study.plan()
+    picked = study.select(runs, "PPO-50Hz_s1_10M,main")
+    assert picked[0].name == "PPO-50Hz_s1_10M" and [r.group for r in picked[1:]] == ["main"] * 9
+    assert [r.name for r in study.select(runs, "TARC-4_K0.7_s0,PPO-50Hz_s2")] == ["TARC-4_K0.7_s0", "PPO-50Hz_s2"]
+    assert study.select(runs, None) == runs
+    with pytest.raises(SystemExit, match="'mian' is neither a group"):
+        study.select(runs, "mian")
