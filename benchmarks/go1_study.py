@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves, run_plan,
-                              seed_summary, write_json)
+                              seed_summary, select_runs, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "go1_runs"
@@ -148,24 +148,9 @@ def run_one(run: Run, steps: int, envs: int, work: Path, episodes: int) -> dict[
     return record
 
 
-def select(runs: list[Run], only: str | None) -> list[Run]:
-    """The runs ``--only`` names: groups (in plan order) and run names (in the order given, so a long run
-    can be started first); every run when ``only`` is empty. An unknown name is a one-line error."""
-    if not only:
-        return runs
-    names = [n.strip() for n in only.split(",") if n.strip()]
-    groups, by_name = {r.group for r in runs}, {r.name: r for r in runs}
-    bad = [n for n in names if n not in groups and n not in by_name]
-    if bad:
-        raise SystemExit(f"go1_study: --only {bad[0]!r} is neither a group ({', '.join(sorted(groups))}) nor a run "
-                         f"name of the plan (e.g. {runs[-1].name})")
-    chosen = [by_name[n] for n in names if n in by_name]
-    return chosen + [r for r in runs if r.group in names and r not in chosen]
-
-
 def run_all(args) -> None:
     work = Path(args.work).expanduser()
-    runs = select(plan(), args.only)
+    runs = select_runs(plan(), args.only, "go1_study")
 
     def describe(rec: dict[str, Any]) -> str:
         s = rec["summary"]

@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves, run_plan,
-                              seed_summary, write_json)
+                              seed_summary, select_runs, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_WORK = "~/.cache/tarc/rccar_study"
@@ -192,8 +192,7 @@ def run_all(args) -> None:
     study = STUDIES[args.study]
     work = Path(args.work).expanduser() / study.work_subdir
     steps, envs = args.steps or study.steps, args.envs or study.envs
-    only = set(args.only.split(",")) if args.only else None
-    runs = [r for r in plan(study) if not only or r.group in only]
+    runs = select_runs(plan(study), args.only, "rccar_study")
 
     def describe(rec: dict[str, Any]) -> str:
         ev = rec["eval"]
@@ -527,7 +526,8 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--envs", type=int, default=None, help="parallel cars per run (default: the study's; paper: 2048)")
     r.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
     r.add_argument("--eval-episodes", type=int, default=100)
-    r.add_argument("--only", default=None, help="comma list of groups: main,budget,cost,probe")
+    r.add_argument("--only", default=None, help="comma list of groups (main,budget,cost,probe) "
+                   "and/or run names (started in the order given, e.g. PPO-30Hz_s1,TARC-4_s1)")
     r.add_argument("--no-plot", action="store_true")
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     r.add_argument("--address", default=None, help="a running Ray cluster (`ray start --head`); default: a local one")

@@ -101,6 +101,22 @@ def run_plan(runs: Sequence[Any], train: Callable[[Any], dict[str, Any]], done: 
     return failed
 
 
+def select_runs(runs: list[Any], only: str | None, prog: str) -> list[Any]:
+    """The runs of a plan that ``--only`` names: groups (in plan order) and run names (in the order
+    given, so a long run can be started first); every run when ``only`` is empty. An unknown name is a
+    one-line error."""
+    if not only:
+        return list(runs)
+    names = [n.strip() for n in only.split(",") if n.strip()]
+    groups, by_name = {r.group for r in runs}, {r.name: r for r in runs}
+    bad = [n for n in names if n not in groups and n not in by_name]
+    if bad:
+        raise SystemExit(f"{prog}: --only {bad[0]!r} is neither a group ({', '.join(sorted(groups))}) nor a run "
+                         f"name of the plan (e.g. {runs[-1].name})")
+    chosen = [by_name[n] for n in names if n in by_name]
+    return chosen + [r for r in runs if r.group in names and r not in chosen]
+
+
 def dispatch(args, run_all, aggregate) -> None:
     """``run``: every run of the plan, then the aggregation; ``aggregate``: tables and plots."""
     if args.cmd == "run":

@@ -6,6 +6,7 @@ import json
 import pytest
 
 import benchmarks.go1_study as study
+from benchmarks.study import select_runs
 
 
 def test_plan_starts_with_seed_zero_of_every_part():
@@ -90,9 +91,9 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
 
 def test_only_selects_groups_and_named_runs_in_the_order_given():
     runs = study.plan()
-    picked = study.select(runs, "PPO-50Hz_s1_10M,main")
+    picked = select_runs(runs, "PPO-50Hz_s1_10M,main", "go1_study")
     assert picked[0].name == "PPO-50Hz_s1_10M" and [r.group for r in picked[1:]] == ["main"] * 9
-    assert [r.name for r in study.select(runs, "TARC-4_K0.7_s0,PPO-50Hz_s2")] == ["TARC-4_K0.7_s0", "PPO-50Hz_s2"]
-    assert study.select(runs, None) == runs
-    with pytest.raises(SystemExit, match="'mian' is neither a group"):
-        study.select(runs, "mian")
+    assert [r.name for r in select_runs(runs, "TARC-4_K0.7_s0,PPO-50Hz_s2", "go1_study")] == ["TARC-4_K0.7_s0", "PPO-50Hz_s2"]
+    assert select_runs(runs, None, "go1_study") == runs
+    with pytest.raises(SystemExit, match="go1_study: --only 'mian' is neither a group"):
+        select_runs(runs, "mian", "go1_study")

@@ -5,8 +5,11 @@ import argparse
 import shutil
 from pathlib import Path
 
+import pytest
+
 import benchmarks.rccar_study as study_mod
 from benchmarks.rccar_study import STUDIES, plan
+from benchmarks.study import select_runs
 
 COMMITTED = Path(study_mod.__file__).resolve().parent / "results"
 
@@ -51,3 +54,12 @@ def test_paper_study_aggregate_reproduces_the_committed_note(tmp_path, monkeypat
     assert "| 0.3 | 0.312 | 3.9% (within 5%) |" in md
     line = next(ln for ln in md.splitlines() if ln.startswith("- **Started from lambda = 0.1**"))
     assert "K = 0.3: 0.252 (15.9% from K)" in line
+
+
+def test_only_takes_run_names_in_the_order_given_and_rejects_unknown_ones():
+    runs = plan(STUDIES["paper"])
+    picked = select_runs(runs, "PPO-30Hz_s1,TARC-4_s1", "rccar_study")
+    assert [r.name for r in picked] == ["PPO-30Hz_s1", "TARC-4_s1"]
+    assert {r.group for r in select_runs(runs, "budget", "rccar_study")} == {"budget"}
+    with pytest.raises(SystemExit, match="rccar_study: --only 'TARC-4_s9' is neither a group"):
+        select_runs(runs, "TARC-4_s9", "rccar_study")
