@@ -64,11 +64,14 @@ PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)
           *((f"TARC-4_K{k:g}_l{COST:g}", f"TARC-4 K={k:g} lambda0={COST:g} dual lr 0.05",
              dict(variant="tarc", max_hold=4, budget=k, lambda0=COST, dual_lr=0.05)) for k in (0.3, 0.4)),
           ("TARC-4_c0.005_w1M", "TARC-4 c=0.005 warm-up 1M", dict(variant="tarc", max_hold=4, cost=COST,
-                                                                   cost_warmup=1_000_000)))
-"""Targeted seed-0 runs on the TARC-4 collapse: without the query cost, does TARC-4 learn to stand and walk
-as PPO-50Hz does at the same budget (then the cost, not the hold, makes it fall)? With the paper's c ramped
-up from 0 over the first 1M env steps, does it keep walking once c is paid? And two budgets with the RC
-car's dual step (0.05) from lambda = c = 0.005, where the defaults are 0.0025 from 0."""
+                                                                   cost_warmup=1_000_000)),
+          ("TARC-4_c0.005_w5M_10M", "TARC-4 c=0.005 warm-up 5M", dict(variant="tarc", max_hold=4, cost=COST,
+                                                                       cost_warmup=5_000_000), LONG_STEPS))
+"""Targeted seed-0 runs on the TARC-4 collapse, ``(name, label, settings[, env steps])``: without the query
+cost, does TARC-4 learn to stand and walk as PPO-50Hz does at the same budget (then the cost, not the hold,
+makes it fall)? With the paper's c ramped up from 0 over the first 1M env steps (and, in a 10M-step run,
+over the first 5M, long enough to learn to walk first), does it keep walking once c is paid? And two budgets
+with the RC car's dual step (0.05) from lambda = c = 0.005, where the defaults are 0.0025 from 0."""
 EVAL_EPISODES = 32
 PAPER = {"tarc_queries_per_1000": 365, "tarc_vs_ppo50_delta": -0.45, "tarc_vs_ppo20_delta": 1.93,
          "tarc_seed_rewards": (29.7, 30.6), "ppo20_seed_rewards": (21.5, 31.7)}
@@ -94,7 +97,7 @@ def plan() -> list[Run]:
     main = [Run(f"{m}_s{s}", m, "main", s, {**kw, "seed": s}) for s in SEEDS for m, kw in MAIN]
     budget = [Run(f"TARC-{BUDGET_HOLD}_K{k:g}_s0", f"TARC-{BUDGET_HOLD} K={k:g}", "budget", 0,
                   dict(variant="tarc", max_hold=BUDGET_HOLD, budget=k, seed=0)) for k in BUDGETS]
-    probe = [Run(f"{name}_s0", method, "probe", 0, {**kw, "seed": 0}) for name, method, kw in PROBES]
+    probe = [Run(f"{name}_s0", method, "probe", 0, {**kw, "seed": 0}, *steps) for name, method, kw, *steps in PROBES]
     kw = dict(MAIN)
     long = [Run(f"{m}_s{s}_{LONG_STEPS // 1_000_000}M", m, "long", s, {**kw[m], "seed": s}, LONG_STEPS, f"{m}_s{s}")
             for m, s in LONG]
@@ -192,7 +195,8 @@ def aggregate(args) -> dict[str, Any]:
     note = (f"{', '.join(f'{s:,}' for s in steps)} env steps per run with {', '.join(map(str, envs))} parallel envs = "
             f"{steps[0] / PAPER_STEPS:.2%} of the paper's {PAPER_STEPS:,} steps with {PAPER_ENVS} envs (training "
             f"wall-clock per run {min(wall) / 60:.0f}-{max(wall) / 60:.0f} min on 1 CPU thread, shared machine)")
-    probes = [{"method": r["method"], "c": r["config"]["cost"], "env_steps": r["train"]["env_steps"],
+    probes = [{"method": r["method"], "c": r["config"]["cost"], "cost_warmup": r["config"].get("cost_warmup", 0),
+               "env_steps": r["train"]["env_steps"],
                "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
                "final_train_return": r["train"]["curve"][-1]["episode_return"],
                **{k: r["summary"][k] for k in METRICS}} for r in recs if r["group"] == "probe"]
@@ -296,14 +300,20 @@ def _write_note(s: dict[str, Any]) -> None:
                 f"{100 * t[m]['fall_fraction']['mean']:.0f}% |" for m, v in s["probe_reference"].items()]
         out += ["", "With c = 0 the hold is free: a TARC-4 that learns like PPO-50Hz here while TARC-4 at c = 0.005 falls "
                 "shows that the cost, paid per decision while the clipped task reward is still ~0, drives the collapse."]
-        warm = next((r for r in s["probes"] if "warm-up" in r["method"]), None)
+        warms = sorted((r for r in s["probes"] if r.get("cost_warmup")), key=lambda r: r["cost_warmup"])
+        warm = warms[0] if warms else None
         free = next((r for r in s["probes"] if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
         if warm and free and warm["fall_fraction"] >= 0.5:
-            out += ["", f"Ramping c in from 0 over the first 1M env steps ({warm['method']}) does not avoid it: "
+            out += ["", f"Ramping c in from 0 over the first {warm['cost_warmup']:,} env steps ({warm['method']}) does not avoid it: "
                     f"{warm['unpenalized_reward']:.2f} unpenalised, {100 * warm['fall_fraction']:.0f}% falls. Even at c = 0 "
                     f"the robot earns far less than c per decision this early (training episode return "
                     f"{free['final_train_return']:.3f} after {free['env_steps']:,} env steps), so a warm-up would have to "
                     "last until the policy walks: longer runs than this budget."]
+        for r in warms[1:]:
+            kept = "keeps walking" if r["fall_fraction"] < 0.5 else "still falls"
+            out += ["", f"Ramped in over the first {r['cost_warmup']:,} of {r['env_steps']:,} env steps "
+                    f"({r['method']}), TARC-4 {kept} once c is paid in full: {r['unpenalized_reward']:.2f} unpenalised, "
+                    f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps."]
     if s.get("long"):
         out += ["", "## Longer runs", "",
                 "Each trains its main run's seed and settings on to the longer budget (from that run's checkpoint where "

@@ -12,7 +12,7 @@ from benchmarks.study import select_runs
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 4 + 3
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 5 + 3
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
@@ -27,7 +27,10 @@ def test_plan_starts_with_seed_zero_of_every_part():
     long = [r for r in runs if r.group == "long"]
     assert runs[-3:] == long and [r.name for r in long] == ["PPO-50Hz_s1_10M", "TARC-4_s1_10M", "PPO-20Hz_s1_10M"]
     assert [(r.continues, r.steps) for r in long] == [(f"{m}_s1", 10_000_000) for m in ("PPO-50Hz", "TARC-4", "PPO-20Hz")]
-    assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"] and all(r.steps is None for r in runs[:-3])
+    assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"]
+    # besides them only the long warm-up probe has its own budget
+    assert {r.name for r in runs if r.steps} == {r.name for r in long} | {"TARC-4_c0.005_w5M_10M_s0"}
+    assert cfg["TARC-4_c0.005_w5M_10M_s0"]["cost_warmup"] == 5_000_000
 
 
 def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
@@ -66,6 +69,13 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     probe = _record("TARC-4_c0_s0", "TARC-4 c=0", "probe", 0, 12.0, 700)
     probe["config"]["cost"] = 0.0
     recs.append(probe)
+    for name, warmup, falls in (("TARC-4_c0.005_w1M_s0", 1000, 1.0), ("TARC-4_c0.005_w5M_10M_s0", 3000, 0.25)):
+        warm = _record(name, f"TARC-4 c=0.005 warm-up {warmup // 1000}k", "probe", 0, 0.5 if falls > 0.5 else 20.0, 300)
+        warm["config"]["cost"], warm["config"]["cost_warmup"] = 0.005, warmup
+        for sc in warm["eval"]["scenarios"].values():
+            sc["fall_fraction"] = falls
+        warm["summary"] = {k: study.scenario_mean(warm["eval"], k) for k in study.METRICS}
+        recs.append(warm)
     recs.append(_record("TARC-4_s1_10M", "TARC-4", "long", 1, 29.0, 350))
     for r in recs:
         (tmp_path / "go1_runs" / f"{r['name']}.json").write_text(json.dumps(r))
@@ -77,9 +87,13 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert row["K"] == 0.3 and abs(row["train_rel_error"] - 1 / 30) < 1e-9 and row["within_5pct"]
     md = (tmp_path / "go1_study.md").read_text()
     assert "TARC-4 makes 360 queries per 1000 env steps (64% fewer" in md and "within 5%" in md
-    (p,) = s["probes"]
-    assert p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
+    p = next(p for p in s["probes"] if p["c"] == 0)
+    assert len(s["probes"]) == 3 and p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
     assert "| TARC-4 c=0 | 0 | 6,000 | 5.000 | 13.00 | 700 | 0% |" in md
+    # the short warm-up is read against c = 0; the longer one says whether TARC-4 kept walking once c is paid
+    assert "Ramping c in from 0 over the first 1,000 env steps (TARC-4 c=0.005 warm-up 1k) does not avoid it" in md
+    assert ("Ramped in over the first 3,000 of 6,000 env steps (TARC-4 c=0.005 warm-up 3k), TARC-4 keeps walking once c "
+            "is paid in full: 21.00 unpenalised, 25% falls, 300 queries / 1000 steps.") in md
     assert (tmp_path / "go1_learning_curves.png").stat().st_size > 0 and (tmp_path / "go1_budget.png").stat().st_size > 0
     # the longer run is reported apart, next to its main run at the main budget, and kept out of the table
     assert len(s["table"]["TARC-4"]["unpenalized_reward"]["seeds"]) == 3
