@@ -196,6 +196,8 @@ def aggregate(args) -> dict[str, Any]:
             f"{steps[0] / PAPER_STEPS:.2%} of the paper's {PAPER_STEPS:,} steps with {PAPER_ENVS} envs (training "
             f"wall-clock per run {min(wall) / 60:.0f}-{max(wall) / 60:.0f} min on 1 CPU thread, shared machine)")
     probes = [{"method": r["method"], "c": r["config"]["cost"], "cost_warmup": r["config"].get("cost_warmup", 0),
+               "return_at_warmup_end": next((c["episode_return"] for c in r["train"]["curve"]
+                                             if c["env_steps"] >= r["config"].get("cost_warmup", 0)), None),
                "env_steps": r["train"]["env_steps"],
                "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
                "final_train_return": r["train"]["curve"][-1]["episode_return"],
@@ -309,11 +311,15 @@ def _write_note(s: dict[str, Any]) -> None:
                     f"the robot earns far less than c per decision this early (training episode return "
                     f"{free['final_train_return']:.3f} after {free['env_steps']:,} env steps), so a warm-up would have to "
                     "last until the policy walks: longer runs than this budget."]
+        main_tarc = t.get("TARC-4")
         for r in warms[1:]:
-            kept = "keeps walking" if r["fall_fraction"] < 0.5 else "still falls"
-            out += ["", f"Ramped in over the first {r['cost_warmup']:,} of {r['env_steps']:,} env steps "
-                    f"({r['method']}), TARC-4 {kept} once c is paid in full: {r['unpenalized_reward']:.2f} unpenalised, "
-                    f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps."]
+            ref = (f" (TARC-4 with the constant c at {s['probe_reference']['TARC-4']['env_steps']:,} steps: "
+                   f"{main_tarc['unpenalized_reward']['mean']:.2f}, {100 * main_tarc['fall_fraction']['mean']:.0f}% falls)"
+                   if main_tarc else "")
+            out += ["", f"Ramped in over the first {r['cost_warmup']:,} of {r['env_steps']:,} env steps ({r['method']}): "
+                    f"with c paid in full from there, the training episode return goes from {r['return_at_warmup_end']:.3f} "
+                    f"to {r['final_train_return']:.3f}; on the scenarios {r['unpenalized_reward']:.2f} unpenalised, "
+                    f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps{ref}."]
     if s.get("long"):
         out += ["", "## Longer runs", "",
                 "Each trains its main run's seed and settings on to the longer budget (from that run's checkpoint where "

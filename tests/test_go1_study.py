@@ -92,8 +92,9 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert "| TARC-4 c=0 | 0 | 6,000 | 5.000 | 13.00 | 700 | 0% |" in md
     # the short warm-up is read against c = 0; the longer one says whether TARC-4 kept walking once c is paid
     assert "Ramping c in from 0 over the first 1,000 env steps (TARC-4 c=0.005 warm-up 1k) does not avoid it" in md
-    assert ("Ramped in over the first 3,000 of 6,000 env steps (TARC-4 c=0.005 warm-up 3k), TARC-4 keeps walking once c "
-            "is paid in full: 21.00 unpenalised, 25% falls, 300 queries / 1000 steps.") in md
+    assert ("Ramped in over the first 3,000 of 6,000 env steps (TARC-4 c=0.005 warm-up 3k): with c paid in full from "
+            "there, the training episode return goes from 2.000 to 5.000; on the scenarios 21.00 unpenalised, 25% falls, "
+            "300 queries / 1000 steps (TARC-4 with the constant c at 6,000 steps: 31.15, 0% falls).") in md
     assert (tmp_path / "go1_learning_curves.png").stat().st_size > 0 and (tmp_path / "go1_budget.png").stat().st_size > 0
     # the longer run is reported apart, next to its main run at the main budget, and kept out of the table
     assert len(s["table"]["TARC-4"]["unpenalized_reward"]["seeds"]) == 3
