@@ -115,6 +115,26 @@ def scenario_mean(ev: dict[str, Any], key: str) -> float:
     return float(sum(vals) / len(vals))
 
 
+def decisions(curve: list[dict[str, Any]]) -> list[float]:
+    """Cumulative policy decisions (PPO samples) along a training history: env steps times the queries
+    per env step of each iteration. A method holding k steps on average makes 1/k as many decisions,
+    and so gets 1/k as many PPO iterations, per env step."""
+    out, total, prev = [], 0.0, 0
+    for c in curve:
+        total += (c["env_steps"] - prev) * c["queries_per_1000_steps"] / 1000
+        prev = c["env_steps"]
+        out.append(total)
+    return out
+
+
+def return_at_decisions(curve: list[dict[str, Any]], n: float, width: float = 0.1) -> float | None:
+    """The training episode return of a history after ``n`` decisions: the mean over its iterations within
+    ``n`` +- ``width`` (relative; per-iteration returns are noisy); None when the history has no iteration
+    there."""
+    near = [c["episode_return"] for c, d in zip(curve, decisions(curve)) if abs(d - n) <= width * n]
+    return sum(near) / len(near) if near else None
+
+
 def run_folder(run: Run, work: Path) -> Path:
     """The run's checkpoint folder; a run that ``continues`` another starts from a copy of that run's
     folder (its checkpoint and history) the first time, so the other run's own folder stays as it is."""
@@ -202,11 +222,15 @@ def aggregate(args) -> dict[str, Any]:
                "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
                "final_train_return": r["train"]["curve"][-1]["episode_return"],
                **{k: r["summary"][k] for k in METRICS}} for r in recs if r["group"] == "probe"]
+    longer = [r for r in recs if r["group"] == "long" or (r["group"] == "probe" and r["config"]["steps"] >= LONG_STEPS)]
+    ppo50 = next((r["train"]["curve"] for r in longer if r["method"] == "PPO-50Hz"), None)
     long = [{"method": r["method"], "seed": r["seed"], "env_steps": r["train"]["env_steps"],
+             "decisions": decisions(r["train"]["curve"])[-1],
+             "ppo50_return_at_decisions": return_at_decisions(ppo50, decisions(r["train"]["curve"])[-1]) if ppo50 else None,
              "final_train_return": r["train"]["curve"][-1]["episode_return"], **{k: r["summary"][k] for k in METRICS},
              "from": next(({"env_steps": m["train"]["env_steps"], **{k: m["summary"][k] for k in METRICS}}
                            for m in main if m["method"] == r["method"] and m["seed"] == r["seed"]), None)}
-            for r in recs if r["group"] == "long"]
+            for r in longer]
     reference = {m: {"env_steps": int(np.mean([r["train"]["env_steps"] for r in main if r["method"] == m])),
                      "final_train_return": float(np.mean([r["train"]["curve"][-1]["episode_return"] for r in main
                                                           if r["method"] == m]))} for m in methods}
@@ -220,7 +244,7 @@ def aggregate(args) -> dict[str, Any]:
                                   ("queries_per_1000_steps", "queries per 1000 env steps")),
                          "Go1 joystick: learning curves (mean, band = min-max over seeds)", RESULTS / "go1_learning_curves.png")
     if long:
-        plot_learning_curves({f"{r['method']} seed {r['seed']}": [r["train"]["curve"]] for r in recs if r["group"] == "long"},
+        plot_learning_curves({f"{r['method']} seed {r['seed']}": [r["train"]["curve"]] for r in longer},
                              (("episode_return", "training episode return (unpenalised, pushes and DR on)"),
                               ("queries_per_1000_steps", "queries per 1000 env steps")),
                              f"Go1 joystick: longer runs ({LONG_STEPS / 1e6:g}M env steps)", RESULTS / "go1_long_curves.png")
@@ -322,17 +346,23 @@ def _write_note(s: dict[str, Any]) -> None:
                     f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps{ref}."]
     if s.get("long"):
         out += ["", "## Longer runs", "",
-                "Each trains its main run's seed and settings on to the longer budget (from that run's checkpoint where "
-                "it was still on disk, else from the start); scored on the same scenarios.", "",
-                "| run | seed | env steps | final training return | unpenalised (scenarios) | penalised | "
-                "queries / 1000 steps | falls | at the main budget: unpenalised, falls |", "|---|---|---|---|---|---|---|---|---|"]
+                "Each longer run trains its main run's seed and settings on to the longer budget (from that run's "
+                "checkpoint where it was still on disk, else from the start); the targeted runs of the same length are "
+                "listed with them. All scored on the same scenarios.", "",
+                "| run | seed | env steps | decisions | final training return | PPO-50Hz's training return at as many "
+                "decisions | unpenalised (scenarios) | penalised | queries / 1000 steps | falls | at the main budget: "
+                "unpenalised, falls |", "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in s["long"]:
             f = r["from"]
             then = f"{f['unpenalized_reward']:.2f}, {100 * f['fall_fraction']:.0f}% ({f['env_steps']:,} steps)" if f else "-"
-            out.append(f"| {r['method']} | {r['seed']} | {r['env_steps']:,} | {r['final_train_return']:.3f} | "
+            at = "-" if r["ppo50_return_at_decisions"] is None else f"{r['ppo50_return_at_decisions']:.3f}"
+            out.append(f"| {r['method']} | {r['seed']} | {r['env_steps']:,} | {r['decisions'] / 1e6:.2f}M | "
+                       f"{r['final_train_return']:.3f} | {at} | "
                        f"{r['unpenalized_reward']:.2f} | {r['penalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} | "
                        f"{100 * r['fall_fraction']:.0f}% | {then} |")
-        out += ["", "Learning curves: `go1_long_curves.png`."]
+        out += ["", "Each PPO iteration learns from the same number of decisions, so a TARC-4 that holds ~4 steps gets ~1/4 "
+                "of PPO-50Hz's iterations per env step; the decisions columns compare the two at equal PPO data.",
+                "", "Learning curves: `go1_long_curves.png`."]
     out += ["", "Learning curves: `go1_learning_curves.png`.", ""]
     (RESULTS / "go1_study.md").write_text("\n".join(out))
 

@@ -100,8 +100,19 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert len(s["table"]["TARC-4"]["unpenalized_reward"]["seeds"]) == 3
     (lr,) = s["long"]
     assert lr["unpenalized_reward"] == 30.0 and abs(lr["from"]["unpenalized_reward"] - 31.15) < 1e-9
-    assert "| TARC-4 | 1 | 6,000 | 5.000 | 30.00 | " in md and "| 31.15, 0% (6,000 steps) |" in md
+    assert "| TARC-4 | 1 | 6,000 | 0.00M | 5.000 | - | 30.00 | " in md and "| 31.15, 0% (6,000 steps) |" in md
+    assert lr["decisions"] == 6000 * 350 / 1000 and lr["ppo50_return_at_decisions"] is None
     assert (tmp_path / "go1_long_curves.png").stat().st_size > 0
+
+
+def test_decisions_count_the_ppo_samples_along_a_history():
+    curve = [{"env_steps": 1000, "queries_per_1000_steps": 1000, "episode_return": 1.0},
+             {"env_steps": 3000, "queries_per_1000_steps": 250, "episode_return": 2.0},
+             {"env_steps": 7000, "queries_per_1000_steps": 250, "episode_return": 3.0}]
+    assert study.decisions(curve) == [1000.0, 1500.0, 2500.0]
+    # the return after as many decisions: the mean over the iterations within +-10%, none beyond the history
+    assert study.return_at_decisions(curve, 1400) == 2.0 and study.return_at_decisions(curve, 10_000) is None
+    assert study.return_at_decisions(curve, 1250, width=0.25) == 1.5
 
 
 def test_only_selects_groups_and_named_runs_in_the_order_given():
