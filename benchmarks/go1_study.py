@@ -215,22 +215,26 @@ def aggregate(args) -> dict[str, Any]:
     note = (f"{', '.join(f'{s:,}' for s in steps)} env steps per run with {', '.join(map(str, envs))} parallel envs = "
             f"{steps[0] / PAPER_STEPS:.2%} of the paper's {PAPER_STEPS:,} steps with {PAPER_ENVS} envs (training "
             f"wall-clock per run {min(wall) / 60:.0f}-{max(wall) / 60:.0f} min on 1 CPU thread, shared machine)")
-    probes = [{"method": r["method"], "c": r["config"]["cost"], "cost_warmup": r["config"].get("cost_warmup", 0),
-               "return_at_warmup_end": next((c["episode_return"] for c in r["train"]["curve"]
-                                             if c["env_steps"] >= r["config"].get("cost_warmup", 0)), None),
-               "env_steps": r["train"]["env_steps"],
-               "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
-               "final_train_return": r["train"]["curve"][-1]["episode_return"],
-               **{k: r["summary"][k] for k in METRICS}} for r in recs if r["group"] == "probe"]
+    def probe_row(r: dict[str, Any]) -> dict[str, Any]:
+        curve, warmup = r["train"]["curve"], r["config"].get("cost_warmup", 0)
+        return {"method": r["method"], "c": r["config"]["cost"], "cost_warmup": warmup,
+                "return_at_warmup_end": next((c["episode_return"] for c in curve if c["env_steps"] >= warmup), None),
+                "env_steps": r["train"]["env_steps"],
+                "train_ratio": float(np.mean([c["query_ratio"] for c in curve[-5:]])),
+                "final_train_return": curve[-1]["episode_return"], **{k: r["summary"][k] for k in METRICS}}
+
+    def long_row(r: dict[str, Any]) -> dict[str, Any]:
+        n = decisions(r["train"]["curve"])[-1]
+        return {"method": r["method"], "seed": r["seed"], "env_steps": r["train"]["env_steps"], "decisions": n,
+                "ppo50_return_at_decisions": return_at_decisions(ppo50, n) if ppo50 else None,
+                "final_train_return": r["train"]["curve"][-1]["episode_return"], **{k: r["summary"][k] for k in METRICS},
+                "from": next(({"env_steps": m["train"]["env_steps"], **{k: m["summary"][k] for k in METRICS}}
+                              for m in main if m["method"] == r["method"] and m["seed"] == r["seed"]), None)}
+
+    probes = [probe_row(r) for r in recs if r["group"] == "probe"]
     longer = [r for r in recs if r["group"] == "long" or (r["group"] == "probe" and r["config"]["steps"] >= LONG_STEPS)]
     ppo50 = next((r["train"]["curve"] for r in longer if r["method"] == "PPO-50Hz"), None)
-    long = [{"method": r["method"], "seed": r["seed"], "env_steps": r["train"]["env_steps"],
-             "decisions": decisions(r["train"]["curve"])[-1],
-             "ppo50_return_at_decisions": return_at_decisions(ppo50, decisions(r["train"]["curve"])[-1]) if ppo50 else None,
-             "final_train_return": r["train"]["curve"][-1]["episode_return"], **{k: r["summary"][k] for k in METRICS},
-             "from": next(({"env_steps": m["train"]["env_steps"], **{k: m["summary"][k] for k in METRICS}}
-                           for m in main if m["method"] == r["method"] and m["seed"] == r["seed"]), None)}
-            for r in longer]
+    long = [long_row(r) for r in longer]
     reference = {m: {"env_steps": int(np.mean([r["train"]["env_steps"] for r in main if r["method"] == m])),
                      "final_train_return": float(np.mean([r["train"]["curve"][-1]["episode_return"] for r in main
                                                           if r["method"] == m]))} for m in methods}
@@ -336,10 +340,10 @@ def _write_note(s: dict[str, Any]) -> None:
                     f"{free['final_train_return']:.3f} after {free['env_steps']:,} env steps), so a warm-up would have to "
                     "last until the policy walks: longer runs than this budget."]
         main_tarc = t.get("TARC-4")
+        ref = (f" (TARC-4 with the constant c at {s['probe_reference']['TARC-4']['env_steps']:,} steps: "
+               f"{main_tarc['unpenalized_reward']['mean']:.2f}, {100 * main_tarc['fall_fraction']['mean']:.0f}% falls)"
+               if main_tarc else "")
         for r in warms[1:]:
-            ref = (f" (TARC-4 with the constant c at {s['probe_reference']['TARC-4']['env_steps']:,} steps: "
-                   f"{main_tarc['unpenalized_reward']['mean']:.2f}, {100 * main_tarc['fall_fraction']['mean']:.0f}% falls)"
-                   if main_tarc else "")
             out += ["", f"Ramped in over the first {r['cost_warmup']:,} of {r['env_steps']:,} env steps ({r['method']}): "
                     f"with c paid in full from there, the training episode return goes from {r['return_at_warmup_end']:.3f} "
                     f"to {r['final_train_return']:.3f}; on the scenarios {r['unpenalized_reward']:.2f} unpenalised, "
