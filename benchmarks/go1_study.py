@@ -66,12 +66,17 @@ PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)
           ("TARC-4_c0.005_w1M", "TARC-4 c=0.005 warm-up 1M", dict(variant="tarc", max_hold=4, cost=COST,
                                                                    cost_warmup=1_000_000)),
           ("TARC-4_c0.005_w5M_10M", "TARC-4 c=0.005 warm-up 5M", dict(variant="tarc", max_hold=4, cost=COST,
-                                                                       cost_warmup=5_000_000), LONG_STEPS))
-"""Targeted seed-0 runs on the TARC-4 collapse, ``(name, label, settings[, env steps])``: without the query
-cost, does TARC-4 learn to stand and walk as PPO-50Hz does at the same budget (then the cost, not the hold,
-makes it fall)? With the paper's c ramped up from 0 over the first 1M env steps (and, in a 10M-step run,
-over the first 5M, long enough to learn to walk first), does it keep walking once c is paid? And two budgets
-with the RC car's dual step (0.05) from lambda = c = 0.005, where the defaults are 0.0025 from 0."""
+                                                                       cost_warmup=5_000_000), LONG_STEPS),
+          *((f"TARC-4_c0.005_w5M_{n}M", f"TARC-4 c=0.005 warm-up 5M, {n}M steps",
+             dict(variant="tarc", max_hold=4, cost=COST, cost_warmup=5_000_000), n * 1_000_000,
+             f"TARC-4_c0.005_w5M_{n - 10}M_s0") for n in (20, 30)))
+"""Targeted seed-0 runs on the TARC-4 collapse, ``(name, label, settings[, env steps[, run continued]])``:
+without the query cost, does TARC-4 learn to stand and walk as PPO-50Hz does at the same budget (then the
+cost, not the hold, makes it fall)? With the paper's c ramped up from 0 over the first 1M env steps (and, in
+a 10M-step run, over the first 5M, long enough to learn to walk first), does it keep walking once c is paid,
+and (the same run trained on to 20M and 30M, each from a copy of the previous one's checkpoint) does it
+reach PPO-50Hz when it gets as many decisions? And two budgets with the RC car's dual step (0.05) from
+lambda = c = 0.005, where the defaults are 0.0025 from 0."""
 EVAL_EPISODES = 32
 PAPER = {"tarc_queries_per_1000": 365, "tarc_vs_ppo50_delta": -0.45, "tarc_vs_ppo20_delta": 1.93,
          "tarc_seed_rewards": (29.7, 30.6), "ppo20_seed_rewards": (21.5, 31.7)}
@@ -251,7 +256,7 @@ def aggregate(args) -> dict[str, Any]:
         plot_learning_curves({f"{r['method']} seed {r['seed']}": [r["train"]["curve"]] for r in longer},
                              (("episode_return", "training episode return (unpenalised, pushes and DR on)"),
                               ("queries_per_1000_steps", "queries per 1000 env steps")),
-                             f"Go1 joystick: longer runs ({LONG_STEPS / 1e6:g}M env steps)", RESULTS / "go1_long_curves.png")
+                             f"Go1 joystick: longer runs ({LONG_STEPS / 1e6:g}M env steps and more)", RESULTS / "go1_long_curves.png")
     ref = table.get("PPO-50Hz", {}).get("unpenalized_reward")
     plot_budget(budget, (("unpenalized_reward", f"TARC-{BUDGET_HOLD}, scenario mean"),),
                 ("PPO-50Hz (mean, CI)", ref) if ref else None, "Go1: hard query budget by dual ascent (eq. 4)",
