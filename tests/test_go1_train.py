@@ -12,6 +12,7 @@ from robots.common.run import train
 from robots.go1 import SPEC, assets
 from robots.go1.config import RATES, Go1TrainConfig, make_env, make_ppo_config
 from tarc_core.ppo import PPOConfig
+from tests.test_ppo import _as_if_trained_on_a_gpu
 
 SMALL_NETS = dict(policy_hidden=(16,), critic_hidden=(16,))
 
@@ -98,6 +99,12 @@ def test_cli_train_and_resume(tmp_path, capsys):
     second = json.loads((run / "metrics.json").read_text())
     assert len(second["curve"]) == 2 and second["curve"][0] == first["curve"][0]  # resumed, not restarted
     assert "TARC-4: " in capsys.readouterr().out
+    # a run trained with its learner on a GPU resumes here on the CPU with --device cpu
+    _as_if_trained_on_a_gpu(run / "checkpoint.pt")
+    (run / "go1.json").write_text(json.dumps({**saved, "device": "cuda"}))
+    assert main([*base, "--steps", str(second["env_steps"] + 1), "--resume", "--device", "cpu"]) == 0
+    assert len(json.loads((run / "metrics.json").read_text())["curve"]) == 3
+    assert json.loads((run / "go1.json").read_text())["device"] == "cpu"
 
 
 def test_resume_is_exact_and_the_learner_device_option_is_neutral(tmp_path):

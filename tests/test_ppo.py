@@ -179,6 +179,36 @@ def test_resume_is_bit_exact(tmp_path):
     assert cfg2 == cfg and policy.critic_norm is not None and float(policy.obs_norm.count) > 0
 
 
+def _as_if_trained_on_a_gpu(path):
+    """Rewrite a CPU checkpoint as a CUDA learner writes it: its config names the device and its minibatch
+    generator's state is a CUDA one (16 bytes, not the CPU's Mersenne Twister)."""
+    state = torch.load(path, weights_only=True)
+    state["config"]["device"] = "cuda"
+    state["rng"]["generator"] = torch.zeros(16, dtype=torch.uint8)
+    torch.save(state, path)
+
+
+def test_a_resume_may_change_the_target_and_the_learner_device_but_not_the_method(tmp_path):
+    torch.set_num_threads(1)
+    cfg = _small_cfg(checkpoint_interval=0)
+    PPORunner(_env(cfg), cfg, out_dir=tmp_path, progress=False).learn(1)
+    with pytest.raises(ValueError, match="cannot change gamma, learning_rate when resuming; allowed: "
+                                         "total_env_steps, compile_update, checkpoint_interval, device"):
+        PPORunner.from_checkpoint(tmp_path, _env(cfg), progress=False, gamma=0.9, learning_rate=1.0)
+    again = PPORunner.from_checkpoint(tmp_path, _env(cfg), progress=False, total_env_steps=123)
+    assert again.cfg.total_env_steps == 123 and again.cfg.gamma == cfg.gamma
+    # a run whose learner was on a GPU continues on the CPU: the weights and the env carry over exactly,
+    # the minibatch order draws a new stream (a CUDA generator's state cannot seed a CPU one)
+    _as_if_trained_on_a_gpu(tmp_path / "checkpoint.pt")
+    moved = PPORunner.from_checkpoint(tmp_path, _env(cfg), progress=False, device="cpu")
+    same = PPORunner.from_checkpoint(tmp_path, _env(cfg), progress=False, device="cpu")
+    assert moved.device.type == "cpu" and moved.iteration == 1
+    assert torch.equal(moved.generator.get_state(), same.generator.get_state())
+    assert not torch.equal(moved.generator.get_state(), torch.Generator().manual_seed(cfg.seed).get_state())
+    moved.learn(moved.env_steps + 1)
+    assert moved.iteration == 2
+
+
 @pytest.mark.slow
 def test_duration_head_matches_fixed_rate_reward_with_fewer_queries():
     """PPO with the duration head (TARC, i = 5, c = 0.1) and fixed-rate PPO (every step), same

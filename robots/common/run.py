@@ -47,9 +47,8 @@ def train(spec: RobotSpec, cfg: TrainConfig, out: str | Path, resume: bool = Fal
     out.mkdir(parents=True, exist_ok=True)
     (out / cfg.RUN_CONFIG).write_text(json.dumps({**cfg.record(), "gamma": ppo_cfg.gamma}, indent=1))
     if resume:
-        runner = PPORunner.from_checkpoint(ckpt, env, out_dir=out, progress=progress)
-        runner.cfg.total_env_steps = cfg.steps
-        runner.cfg.compile_update = ppo_cfg.compile_update
+        runner = PPORunner.from_checkpoint(ckpt, env, out_dir=out, progress=progress, total_env_steps=cfg.steps,
+                                           compile_update=ppo_cfg.compile_update, device=ppo_cfg.device)
     else:
         runner = PPORunner(env, ppo_cfg, out_dir=out, progress=progress)
     t_start = time.perf_counter()

@@ -82,7 +82,7 @@ class Go1TrainConfig(PPOVariantConfig):
     ROBOT: ClassVar[str] = "go1"
     RUN_CONFIG: ClassVar[str] = RUN_CONFIG
     RATES: ClassVar[dict[float, float]] = RATES
-    RESUME_OVERRIDES: ClassVar[tuple[str, ...]] = ("steps", "compile", "nthread")
+    RESUME_OVERRIDES: ClassVar[tuple[str, ...]] = ("steps", "compile", "nthread", "device")
 
     variant: str = setting("tarc", "tarc: time-adaptive (action + hold); fixed: PPO at --rate (default: tarc)",
                            choices=VARIANTS)
@@ -110,7 +110,7 @@ class Go1TrainConfig(PPOVariantConfig):
     nthread: int | None = setting(None, "threads of the MuJoCo physics pool (default: one per CPU)",
                                   parse=int_at_least("physics-threads", 1), flag="physics-threads")
     device: str | None = setting(None, "learner device (networks and PPO updates), e.g. cuda; the simulator "
-                                 "stays on the CPU (default: the CPU)", parse=_device)
+                                 "stays on the CPU; --resume may change it (default: the CPU)", parse=_device)
     compile: bool = setting(False, "torch.compile the PPO minibatch step (off by default: at these network sizes "
                             "the compiled step measured 4.5x slower than eager on the CPU, after recompiles)")
 

@@ -30,6 +30,7 @@ import os
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -44,6 +45,9 @@ from tarc_core.smdp import decision_query_ratio, penalize
 
 __all__ = ["PPORunner"]
 
+RESUME_FIELDS = ("total_env_steps", "compile_update", "checkpoint_interval", "device")
+"""``PPOConfig`` fields a resume may change (:meth:`PPORunner.from_checkpoint`)."""
+_MOVED_SEED_STRIDE = 1_000_003
 LOSS_KEYS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
 _LOSS_INPUTS = ("obs", "critic_obs", "next_critic_obs", "u", "idx", "logp", "reward", "steps", "terminated",
                 "truncated")
@@ -344,10 +348,14 @@ class PPORunner:
             self.dual.load_state_dict(state["dual"])
         self.env_steps, self.iteration = int(state["env_steps"]), int(state["iteration"])
         self.history = list(state["history"])
-        self.generator.set_state(state["rng"]["generator"])
         torch.set_rng_state(state["rng"]["torch"])
-        if "cuda" in state["rng"] and self.device.type == "cuda":
-            torch.cuda.set_rng_state(state["rng"]["cuda"], self.device)
+        saved = torch.device(state["config"].get("device") or self.env_device)
+        if saved.type == self.device.type:
+            self.generator.set_state(state["rng"]["generator"])
+            if "cuda" in state["rng"] and self.device.type == "cuda":
+                torch.cuda.set_rng_state(state["rng"]["cuda"], self.device)
+        else:  # a generator's state belongs to its device: a moved learner draws a new stream, seeded per iteration
+            self.generator.manual_seed(self.cfg.seed + _MOVED_SEED_STRIDE * self.iteration)
         to_dev = lambda x: None if x is None else x.to(self.device)  # noqa: E731
         self._obs, self._critic_obs = to_dev(state["obs"]), to_dev(state["critic_obs"])
         self.env.load_state_dict(state["wrapper"])
@@ -367,9 +375,15 @@ class PPORunner:
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, env, out_dir: str | os.PathLike | None = None,
-                        progress: bool = True) -> "PPORunner":
-        """Rebuild a runner with the checkpoint's config on ``env`` and restore its state (resume)."""
+                        progress: bool = True, **overrides: Any) -> "PPORunner":
+        """Rebuild a runner with the checkpoint's config on ``env`` and restore its state (resume).
+        ``overrides`` replace the config fields of :data:`RESUME_FIELDS`, which do not change the method:
+        the step target, the compiled update, the checkpoint interval and the learner's device (on the same
+        device the resume is exact; on another one the minibatch order continues from a new stream)."""
+        bad = sorted(set(overrides) - set(RESUME_FIELDS))
+        if bad:
+            raise ValueError(f"cannot change {', '.join(bad)} when resuming; allowed: {', '.join(RESUME_FIELDS)}")
         state = read_checkpoint(path)
-        runner = cls(env, PPOConfig.from_dict(state["config"]), out_dir=out_dir, progress=progress)
+        runner = cls(env, PPOConfig.from_dict({**state["config"], **overrides}), out_dir=out_dir, progress=progress)
         runner.load_state_dict(state)
         return runner
