@@ -4,6 +4,7 @@
     python -m benchmarks.go1_study aggregate            # table + plots from the committed run JSONs
     python -m benchmarks.go1_study run --steps 20000000 # extend every finished run (from its checkpoint)
     python -m benchmarks.go1_study run --only long      # seed 1 of PPO-50Hz, TARC-4 and PPO-20Hz continued to 10M steps
+    python -m benchmarks.go1_study push-test --only NAME  # add the push-recovery test to a finished run's record
 
 The plan, started in this order (so a study cut short still has every part):
 
@@ -23,7 +24,9 @@ episodes for every method, deterministic policy, c = 0.005 for every method) and
 learning curves and the budget plot: per method the scenario-mean unpenalised reward with a bootstrap CI
 over seeds, TARC-4 against PPO-50Hz (difference, exact permutation p, TOST at 5 %) and against
 PPO-20Hz (difference and per-seed spread), queries per 1000 env steps, velocity-tracking errors, and the
-realised discounted query ratio against each K.
+realised discounted query ratio against each K. Each record also holds the push-recovery test of its final
+policy (``robots.go1.eval.push_test``: one kick while walking straight, the control frequency per step); the
+longest TARC run's that stays up (else the longest's) is the study's figure 1 (``go1_push_recovery.png``).
 
 The budget is stated against the paper's (600M env steps with 8192 envs on a GPU, 5 seeds): the default
 here is :data:`STEPS` env steps with :data:`ENVS` envs and one CPU thread per run.
@@ -42,6 +45,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves, run_plan,
                               seed_summary, select_runs, write_json)
@@ -150,6 +155,30 @@ def run_folder(run: Run, work: Path) -> Path:
     return out
 
 
+def push_record(folder: Path) -> dict[str, Any]:
+    """The push-recovery test of the policy in a run folder, as a record keeps it (the trace rounded)."""
+    from robots.go1.eval import push_test
+
+    res = push_test(folder)
+    res.pop("checkpoint")
+    res["trace"] = {k: np.round(np.asarray(v), 4).tolist() for k, v in res["trace"].items()}
+    return res
+
+
+def add_push_tests(names: list[str], work: Path) -> None:
+    """Add the push test to the committed records of finished runs, from their checkpoint folders."""
+    for name in names:
+        path, folder = RUNS / f"{name}.json", work / name
+        if not path.is_file() or not (folder / "checkpoint.pt").is_file():
+            raise SystemExit(f"go1_study push-test: {name!r} needs its record {path} and its checkpoint in {folder}")
+        rec = json.loads(path.read_text())
+        if rec["train"]["env_steps"] != json.loads((folder / "metrics.json").read_text())["env_steps"]:
+            raise SystemExit(f"go1_study push-test: the checkpoint in {folder} is not the one {path} was scored on")
+        rec["push_test"] = push_record(folder)
+        write_json(path, rec)
+        print(f"{name}: {rec['push_test']['frequency_hz_windows']}, fell: {rec['push_test']['fell']}")
+
+
 def run_one(run: Run, steps: int, envs: int, work: Path, episodes: int) -> dict[str, Any]:
     """Train (or resume) one run, score it on the scenarios and write ``go1_runs/<name>.json``."""
     from robots.common.run import train
@@ -170,7 +199,7 @@ def run_one(run: Run, steps: int, envs: int, work: Path, episodes: int) -> dict[
               "config": cfg.to_dict(), "train": {"env_steps": summary["env_steps"], "wall_time_s":
                                                  summary["curve"][-1].get("wall_time", time.time() - t0),
                                                  "curve": summary["curve"]},
-              "eval": ev, "summary": {k: scenario_mean(ev, k) for k in METRICS},
+              "eval": ev, "summary": {k: scenario_mean(ev, k) for k in METRICS}, "push_test": push_record(out),
               "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     write_json(RUNS / f"{run.name}.json", record)
     return record
@@ -192,8 +221,6 @@ def run_all(args) -> None:
 # --- aggregation --------------------------------------------------------------------------------------
 
 def aggregate(args) -> dict[str, Any]:
-    import numpy as np
-
     recs = [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
     if not recs:
         raise SystemExit(f"go1_study: no run results in {RUNS}; run `python -m benchmarks.go1_study run` first")
@@ -243,8 +270,14 @@ def aggregate(args) -> dict[str, Any]:
     reference = {m: {"env_steps": int(np.mean([r["train"]["env_steps"] for r in main if r["method"] == m])),
                      "final_train_return": float(np.mean([r["train"]["curve"][-1]["episode_return"] for r in main
                                                           if r["method"] == m]))} for m in methods}
+    pushed = [{"name": r["name"], "method": r["method"], "env_steps": r["train"]["env_steps"],
+               **{k: r["push_test"][k] for k in ("frequency_hz_windows", "fell", "episode_length", "queries")}}
+              for r in recs if r.get("push_test")]
+    tarc_pushed = [r for r in recs if r.get("push_test") and r["config"]["variant"] == "tarc"]
+    figure1 = max(tarc_pushed, key=lambda r: (not r["push_test"]["fell"], r["train"]["env_steps"]), default=None)
     summary = {"methods": methods, "table": table, "by_scenario": by_scenario, "comparisons": comparisons,
-               "probes": probes, "probe_reference": reference, "long": long, "budget_study": budget,
+               "probes": probes, "probe_reference": reference, "long": long, "push_tests": pushed,
+               "push_figure": figure1["name"] if figure1 else None, "budget_study": budget,
                "budget_note": note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
                "paper": {"steps": PAPER_STEPS, "envs": PAPER_ENVS, **PAPER}}
     write_json(RESULTS / "go1_summary.json", summary)
@@ -261,6 +294,11 @@ def aggregate(args) -> dict[str, Any]:
     plot_budget(budget, (("unpenalized_reward", f"TARC-{BUDGET_HOLD}, scenario mean"),),
                 ("PPO-50Hz (mean, CI)", ref) if ref else None, "Go1: hard query budget by dual ascent (eq. 4)",
                 RESULTS / "go1_budget.png")
+    if figure1:
+        from robots.go1.eval import plot_push_test
+
+        plot_push_test({**figure1["push_test"], "label": f"{figure1['method']}, {figure1['train']['env_steps'] / 1e6:.0f}M "
+                        "env steps"}, RESULTS / "go1_push_recovery.png")
     _write_note(summary)
     print((RESULTS / "go1_study.md").read_text())
     return summary
@@ -372,6 +410,20 @@ def _write_note(s: dict[str, Any]) -> None:
         out += ["", "Each PPO iteration learns from the same number of decisions, so a TARC-4 that holds ~4 steps gets ~1/4 "
                 "of PPO-50Hz's iterations per env step; the decisions columns compare the two at equal PPO data.",
                 "", "Learning curves: `go1_long_curves.png`."]
+    if s.get("push_tests"):
+        out += ["", "## Push recovery (figure 1)", "",
+                "One episode walking straight with one scripted kick (no random pushes); mean control frequency "
+                "(1 / hold) in the 5 s before the kick, during it and the first second after, then the next 5 s.", "",
+                "| run | env steps | before (Hz) | during (Hz) | after (Hz) | queries | fell |", "|---|---|---|---|---|---|---|"]
+        hz = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
+        out += [f"| {r['method']} ({r['name']}) | {r['env_steps']:,} | "
+                + " | ".join(hz(r["frequency_hz_windows"][k]) for k in ("before", "during", "after"))
+                + f" | {r['queries']} | {'at step ' + str(r['episode_length']) if r['fell'] else 'no'} |"
+                for r in s["push_tests"]]
+        if s.get("push_figure"):
+            out += ["", f"Plot (the longest TARC run that stays up, else the longest: {s['push_figure']}): "
+                    "`go1_push_recovery.png`. Paper (figure 1): "
+                    "TARC raises its control frequency during the push and lowers it again once it has recovered."]
     out += ["", "Learning curves: `go1_learning_curves.png`.", ""]
     (RESULTS / "go1_study.md").write_text("\n".join(out))
 
@@ -389,7 +441,13 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     r.add_argument("--address", default=None, help="a running Ray cluster (default: a local one)")
     sub.add_parser("aggregate")
+    pt = sub.add_parser("push-test", help="add the push-recovery test to finished runs' records, then aggregate")
+    pt.add_argument("--only", required=True, help="comma list of run names whose checkpoints are in --work")
+    pt.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
     args = p.parse_args(argv)
+    if args.cmd == "push-test":
+        add_push_tests([n for n in args.only.split(",") if n], Path(args.work).expanduser())
+        args.cmd = "aggregate"
     if args.cmd == "run":
         for name in ("steps", "envs", "eval_episodes", "workers"):
             if getattr(args, name) < 1:

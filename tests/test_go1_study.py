@@ -81,7 +81,14 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
             sc["fall_fraction"] = falls
         warm["summary"] = {k: study.scenario_mean(warm["eval"], k) for k in study.METRICS}
         recs.append(warm)
-    recs.append(_record("TARC-4_s1_10M", "TARC-4", "long", 1, 29.0, 350))
+    longer = _record("TARC-4_s1_10M", "TARC-4", "long", 1, 29.0, 350)
+    longer["config"]["variant"] = "tarc"
+    hold = [1] * 300 + [4] * 700  # 50 Hz from the kick at step 250 to step 300, 12.5 Hz after
+    longer["push_test"] = {"frequency_hz_windows": {"before": 12.5, "during": 50.0, "after": 12.5}, "fell": False,
+                           "episode_length": 1000, "queries": 475, "push_step": 250, "push_velocity": 1.0,
+                           "push_duration": 0.2, "trace": {"control_frequency_hz": [50.0 / h for h in hold],
+                                                           "push_force": [[0.0, 0.0, 0.0]] * 1000, "hold": hold}}
+    recs.append(longer)
     for r in recs:
         (tmp_path / "go1_runs" / f"{r['name']}.json").write_text(json.dumps(r))
     s = study.aggregate(argparse.Namespace())
@@ -108,6 +115,9 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert "| TARC-4 | 1 | 6,000 | 0.00M | 5.000 | - | 30.00 | " in md and "| 31.15, 0% (6,000 steps) |" in md
     assert lr["decisions"] == 6000 * 350 / 1000 and lr["ppo50_return_at_decisions"] is None
     assert (tmp_path / "go1_long_curves.png").stat().st_size > 0
+    # the push test of the longest TARC run that stays up is the study's figure 1
+    assert s["push_figure"] == "TARC-4_s1_10M" and (tmp_path / "go1_push_recovery.png").stat().st_size > 0
+    assert "| TARC-4 (TARC-4_s1_10M) | 6,000 | 12.5 | 50.0 | 12.5 | 475 | no |" in md
 
 
 def test_decisions_count_the_ppo_samples_along_a_history():
@@ -128,3 +138,31 @@ def test_only_selects_groups_and_named_runs_in_the_order_given():
     assert select_runs(runs, None, "go1_study") == runs
     with pytest.raises(SystemExit, match="go1_study: --only 'mian' is neither a group"):
         select_runs(runs, "mian", "go1_study")
+
+
+def test_the_push_test_joins_the_record_of_its_checkpoint(tmp_path, monkeypatch):
+    """``push-test`` scores the checkpoint a record was made from and keeps the trace in the record."""
+    import torch
+
+    from robots.common.run import train
+    from robots.go1 import SPEC, assets
+    from robots.go1.config import Go1TrainConfig
+
+    assets.ensure_model(verbose=False)
+    torch.set_num_threads(1)
+    monkeypatch.setattr(study, "RUNS", tmp_path / "go1_runs")
+    work = tmp_path / "work"
+    summary = train(SPEC, Go1TrainConfig(num_envs=4, steps=1, nthread=1), work / "TARC-4_s0", progress=False,
+                    ppo_overrides=dict(policy_hidden=(16,), critic_hidden=(16,)))
+    rec = {"name": "TARC-4_s0", "train": {"env_steps": summary["env_steps"]}}
+    study.write_json(study.RUNS / "TARC-4_s0.json", rec)
+    study.add_push_tests(["TARC-4_s0"], work)
+    pt = json.loads((study.RUNS / "TARC-4_s0.json").read_text())["push_test"]
+    assert "checkpoint" not in pt and pt["label"] == "TARC-4" and 0 < pt["episode_length"] <= 1000
+    assert len(pt["trace"]["control_frequency_hz"]) == len(pt["trace"]["hold"]) == pt["episode_length"]
+    assert set(pt["trace"]["control_frequency_hz"]) <= {50.0, 25.0, 16.6667, 12.5}
+    study.write_json(study.RUNS / "TARC-4_s0.json", {**rec, "train": {"env_steps": 1}})
+    with pytest.raises(SystemExit, match="is not the one"):
+        study.add_push_tests(["TARC-4_s0"], work)
+    with pytest.raises(SystemExit, match="'PPO-50Hz_s0' needs its record"):
+        study.add_push_tests(["PPO-50Hz_s0"], work)
