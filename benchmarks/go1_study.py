@@ -344,6 +344,14 @@ def _write_note(s: dict[str, Any]) -> None:
         q = t["TARC-4"]["queries_per_1000_steps"]
         out.append(f"- **Queries.** TARC-4 makes {q['mean']:.0f} queries per 1000 env steps ({1 - q['mean'] / 1000:.0%} "
                    f"fewer than PPO-50Hz); paper: {p['tarc_queries_per_1000']} (-64%).")
+        floor = 1000 / (BUDGET_HOLD - 1)
+        out.append(f"- **Which holds.** The authors' TARC-{BUDGET_HOLD} holds 1-{BUDGET_HOLD - 1} steps (their duration, "
+                   f"mapped to [1, {BUDGET_HOLD}] x dt, is floored), so it cannot make fewer than {floor:.0f} queries per "
+                   f"1000 steps: the paper's {p['tarc_queries_per_1000']} ({1000 / p['tarc_queries_per_1000']:.2f} steps "
+                   f"per decision, {50 * p['tarc_queries_per_1000'] / 1000:.1f} Hz) lies in that range and corresponds "
+                   f"to a slowest rate of {50 / (BUDGET_HOLD - 1):.1f} Hz. Ours holds 1-{BUDGET_HOLD} (slowest "
+                   f"{50 / BUDGET_HOLD:g} Hz); at {q['mean']:.0f} per 1000 it "
+                   f"{'uses the hold of ' + str(BUDGET_HOLD) + ' that theirs cannot' if q['mean'] < floor else 'stays in their range'}.")
     if "TARC-4" in t and "PPO-20Hz" in t:
         a, b = t["TARC-4"]["unpenalized_reward"]["seeds"], t["PPO-20Hz"]["unpenalized_reward"]["seeds"]
         out.append(f"- **Per-seed spread.** TARC-4 {min(a):.2f}-{max(a):.2f}, PPO-20Hz {min(b):.2f}-{max(b):.2f} "

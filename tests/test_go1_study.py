@@ -99,6 +99,7 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert row["K"] == 0.3 and abs(row["train_rel_error"] - 1 / 30) < 1e-9 and row["within_5pct"]
     md = (tmp_path / "go1_study.md").read_text()
     assert "TARC-4 makes 360 queries per 1000 env steps (64% fewer" in md and "within 5%" in md
+    assert "cannot make fewer than 333 queries per 1000 steps" in md and "at 360 per 1000 it stays in their range" in md
     p = next(p for p in s["probes"] if p["c"] == 0)
     assert len(s["probes"]) == 3 and p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
     assert "| TARC-4 c=0 | 0 | 6,000 | 5.000 | 13.00 | 700 | 0% |" in md
