@@ -5,6 +5,7 @@
     python -m benchmarks.go1_study run --steps 20000000 # extend every finished run (from its checkpoint)
     python -m benchmarks.go1_study run --only long      # seed 1 of PPO-50Hz, TARC-4 and PPO-20Hz continued to 10M steps
     python -m benchmarks.go1_study push-test --only NAME  # add the push-recovery test to a finished run's record
+    python -m benchmarks.go1_study status               # which runs are done, under way (env steps, return) or not started
 
 The plan, started in this order (so a study cut short still has every part):
 
@@ -48,8 +49,9 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves, run_plan,
-                              seed_summary, select_runs, write_json)
+from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves,
+                              progress, progress_lines, recorded_steps, run_plan, seed_summary, select_runs,
+                              write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "go1_runs"
@@ -115,8 +117,8 @@ def plan() -> list[Run]:
 
 
 def _done(run: Run, steps: int) -> bool:
-    p = RUNS / f"{run.name}.json"
-    return p.exists() and json.loads(p.read_text())["config"]["steps"] >= (run.steps or steps)
+    done = recorded_steps(RUNS / f"{run.name}.json")
+    return done is not None and done >= (run.steps or steps)
 
 
 def scenario_mean(ev: dict[str, Any], key: str) -> float:
@@ -449,10 +451,21 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     r.add_argument("--address", default=None, help="a running Ray cluster (default: a local one)")
     sub.add_parser("aggregate")
+    st = sub.add_parser("status", help="which runs of the plan are done, under way (from their checkpoints) or not "
+                        "started")
+    st.add_argument("--steps", type=int, default=STEPS, help=f"env steps of a run without its own (default: {STEPS:,})")
+    st.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
+    st.add_argument("--only", default=None, help="comma list of groups and/or run names")
     pt = sub.add_parser("push-test", help="add the push-recovery test to finished runs' records, then aggregate")
     pt.add_argument("--only", required=True, help="comma list of run names whose checkpoints are in --work")
     pt.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
     args = p.parse_args(argv)
+    if args.cmd == "status":
+        runs = select_runs(plan(), args.only, "go1_study")
+        rows = progress(runs, lambda r: RUNS / f"{r.name}.json", lambda r: r.steps or args.steps,
+                        Path(args.work).expanduser())
+        print("\n".join(progress_lines(rows)))
+        return
     if args.cmd == "push-test":
         add_push_tests([n for n in args.only.split(",") if n], Path(args.work).expanduser())
         args.cmd = "aggregate"

@@ -2,6 +2,7 @@
 
     python -m benchmarks.rccar_study run --study paper --workers 2    # 75M env steps x 2048 cars per run, resumable
     python -m benchmarks.rccar_study aggregate --study paper          # table + plots
+    python -m benchmarks.rccar_study status --study paper             # done / under way (env steps, return) / not started
     python -m benchmarks.rccar_study run --steps 2000000 --envs 256   # the small CPU study (``--study cpu``)
 
 Two studies share the code and differ in budget and files: ``cpu`` (the first, small study: 2M env
@@ -40,8 +41,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves, run_plan,
-                              seed_summary, select_runs, write_json)
+from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves,
+                              progress, progress_lines, recorded_steps, run_plan, seed_summary, select_runs,
+                              write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_WORK = "~/.cache/tarc/rccar_study"
@@ -138,8 +140,8 @@ def plan(study: Study) -> list[Run]:
 def _done(run: Run, steps: int, study: Study) -> bool:
     """A run is done when its JSON exists with at least ``steps`` env steps (a larger ``--steps``
     extends finished runs from their checkpoints)."""
-    p = study.runs / f"{run.name}.json"
-    return p.exists() and json.loads(p.read_text())["config"]["steps"] >= steps
+    done = recorded_steps(study.runs / f"{run.name}.json")
+    return done is not None and done >= steps
 
 
 # --- running ------------------------------------------------------------------------------------------
@@ -531,6 +533,12 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--no-plot", action="store_true")
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     r.add_argument("--address", default=None, help="a running Ray cluster (`ray start --head`); default: a local one")
+    st = sub.add_parser("status", help="which runs of the plan are done, under way (from their checkpoints) or not "
+                        "started")
+    st.add_argument("--study", choices=sorted(STUDIES), default="cpu", help="which study (default: cpu)")
+    st.add_argument("--steps", type=int, default=None, help="env steps per run (default: the study's)")
+    st.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
+    st.add_argument("--only", default=None, help="comma list of groups and/or run names")
     ag = sub.add_parser("aggregate")
     ag.add_argument("--study", choices=sorted(STUDIES), default="cpu", help="which study (default: cpu)")
     ag.add_argument("--work", default=DEFAULT_WORK)
@@ -540,6 +548,13 @@ def main(argv: list[str] | None = None) -> None:
         p.error(f"--steps and --envs must be >= 1, got {args.steps} and {args.envs}")
     if args.cmd == "run" and args.workers < 1:
         p.error(f"--workers must be >= 1, got {args.workers}")
+    if args.cmd == "status":
+        study = STUDIES[args.study]
+        steps = args.steps or study.steps
+        rows = progress(select_runs(plan(study), args.only, "rccar_study"), lambda r: study.runs / f"{r.name}.json",
+                        lambda r: steps, Path(args.work).expanduser() / study.work_subdir)
+        print("\n".join(progress_lines(rows)))
+        return
     dispatch(args, run_all, aggregate)
 
 

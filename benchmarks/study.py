@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-__all__ = ["run_plan", "write_json", "merge_json", "dispatch", "ci", "compare", "seed_summary", "fmt", "budget_table",
-           "plot_learning_curves", "plot_budget"]
+__all__ = ["run_plan", "select_runs", "recorded_steps", "progress", "progress_lines", "write_json", "merge_json", "dispatch", "ci",
+           "compare", "seed_summary", "fmt", "budget_table", "plot_learning_curves", "plot_budget"]
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -115,6 +115,56 @@ def select_runs(runs: list[Any], only: str | None, prog: str) -> list[Any]:
                          f"name of the plan (e.g. {runs[-1].name})")
     chosen = [by_name[n] for n in names if n in by_name]
     return chosen + [r for r in runs if r.group in names and r not in chosen]
+
+
+def recorded_steps(path: Path) -> int | None:
+    """The env-step budget a run's committed JSON was trained to (None: no JSON yet). A run is done for
+    a budget when this reaches it; a larger ``--steps`` extends finished runs from their checkpoints."""
+    return int(json.loads(path.read_text())["config"]["steps"]) if path.exists() else None
+
+
+def progress(runs: Sequence[Any], record: Callable[[Any], Path], target: Callable[[Any], int],
+             work: Path) -> list[dict[str, Any]]:
+    """Where each run of a plan stands (``status``): ``done`` (its JSON ``record(run)`` reaches its
+    ``target``), ``under way`` (a PPO checkpoint in ``work/<name>``: its env steps, the last iteration's
+    training return and the checkpoint's age; a study that was stopped leaves its runs under way with an
+    old checkpoint), ``recorded`` (a JSON for a smaller budget and no checkpoint: ``run`` would train it
+    again from the start) or ``not started``."""
+    from tarc_core.ppo.checkpoint import read_checkpoint
+
+    rows = []
+    for run in runs:
+        row: dict[str, Any] = {"name": run.name, "group": run.group, "target": int(target(run)),
+                               "recorded_steps": recorded_steps(record(run))}
+        ckpt = work / run.name / "checkpoint.pt"
+        if row["recorded_steps"] is not None and row["recorded_steps"] >= row["target"]:
+            row["state"] = "done"
+        elif ckpt.is_file():
+            state = read_checkpoint(ckpt)
+            last = state["history"][-1] if state["history"] else {}
+            row.update(state="under way", env_steps=int(state["env_steps"]), episode_return=last.get("episode_return"),
+                       minutes_since_checkpoint=(time.time() - ckpt.stat().st_mtime) / 60)
+        else:
+            row["state"] = "recorded" if row["recorded_steps"] is not None else "not started"
+        rows.append(row)
+    return rows
+
+
+def progress_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The ``status`` table of :func:`progress`'s rows, one line per run, and a count per state."""
+    width = max(len(r["name"]) for r in rows)
+    out = []
+    for r in rows:
+        line = f"{r['name']:<{width}}  {r['group']:<8} {r['state']:<12}"
+        if r["state"] == "under way":
+            ret = "-" if r["episode_return"] is None else f"{r['episode_return']:.3f}"
+            line += (f" {r['env_steps']:>12,} / {r['target']:,} env steps ({r['env_steps'] / r['target']:.0%}), "
+                     f"training return {ret}, checkpoint {r['minutes_since_checkpoint']:.0f} min old")
+        elif r["state"] == "recorded":
+            line += f" at {r['recorded_steps']:,} of {r['target']:,} env steps, no checkpoint"
+        out.append(line.rstrip())
+    counts = {k: sum(r["state"] == k for r in rows) for k in ("done", "under way", "recorded", "not started")}
+    return out + [", ".join(f"{n} {k}" for k, n in counts.items() if n)]
 
 
 def dispatch(args, run_all, aggregate) -> None:

@@ -167,3 +167,11 @@ def test_the_push_test_joins_the_record_of_its_checkpoint(tmp_path, monkeypatch)
         study.add_push_tests(["TARC-4_s0"], work)
     with pytest.raises(SystemExit, match="'PPO-50Hz_s0' needs its record"):
         study.add_push_tests(["PPO-50Hz_s0"], work)
+
+
+def test_status_counts_a_short_record_without_its_checkpoint_as_recorded(tmp_path, capsys):
+    study.main(["status", "--work", str(tmp_path), "--only", "PPO-50Hz_s0,PPO-50Hz_s1_10M", "--steps", "5000000"])
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split() == ["PPO-50Hz_s0", "main", "recorded", "at", "2,000,000", "of", "5,000,000", "env", "steps,",
+                              "no", "checkpoint"]
+    assert out[1].split()[:3] == ["PPO-50Hz_s1_10M", "long", "done"] and out[-1] == "1 done, 1 recorded"

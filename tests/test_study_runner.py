@@ -110,3 +110,33 @@ def test_binding_line_reads_each_budget_against_the_free_ratio():
     line = binding_line(rows, 0.42, "TARC-5")
     assert "1 of the 1 budgets below the ratio TARC-5 chooses at c = 0 (0.420) are tracked within 5%" in line
     assert "K = 0.5 lies above it" in line and "(0.400)" in line
+
+
+def test_status_reads_each_run_from_its_record_and_its_checkpoint(tmp_path):
+    """``status``: done (a record at the budget), under way (a real PPO checkpoint: its env steps and
+    training return), recorded (a record for a smaller budget, no checkpoint) and not started."""
+    import torch
+
+    from benchmarks.study import progress, progress_lines
+    from tarc_core.ppo import PPORunner
+    from tests.test_ppo import _env, _small_cfg
+
+    @dataclass(frozen=True)
+    class PlanRun:
+        name: str
+        group: str
+
+    torch.set_num_threads(1)
+    cfg = _small_cfg(checkpoint_interval=1)
+    runner = PPORunner(_env(cfg), cfg, out_dir=tmp_path / "work" / "b", progress=False)
+    runner.learn(1)
+    for name, steps in (("a", 100), ("c", 50)):
+        write_json(tmp_path / "runs" / f"{name}.json", {"config": {"steps": steps}})
+    runs = [PlanRun(n, "main") for n in "abcd"]
+    rows = progress(runs, lambda r: tmp_path / "runs" / f"{r.name}.json", lambda r: 100, tmp_path / "work")
+    assert [r["state"] for r in rows] == ["done", "under way", "recorded", "not started"]
+    assert rows[1]["env_steps"] == runner.env_steps and rows[1]["episode_return"] == runner.history[-1]["episode_return"]
+    lines = progress_lines(rows)
+    assert lines[1].startswith("b  main     under way") and f"{runner.env_steps:,} / 100 env steps" in lines[1]
+    assert lines[2].endswith("recorded     at 50 of 100 env steps, no checkpoint")
+    assert lines[-1] == "1 done, 1 under way, 1 recorded, 1 not started"
