@@ -76,12 +76,12 @@ PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)
                                                                        cost_warmup=5_000_000), LONG_STEPS),
           *((f"TARC-4_c0.005_w5M_{n}M", f"TARC-4 c=0.005 warm-up 5M, {n}M steps",
              dict(variant="tarc", max_hold=4, cost=COST, cost_warmup=5_000_000), n * 1_000_000,
-             f"TARC-4_c0.005_w5M_{n - 10}M_s0") for n in (20, 30)))
+             f"TARC-4_c0.005_w5M_{n - 10}M_s0") for n in (20, 30, 40)))
 """Targeted seed-0 runs on the TARC-4 collapse, ``(name, label, settings[, env steps[, run continued]])``:
 without the query cost, does TARC-4 learn to stand and walk as PPO-50Hz does at the same budget (then the
 cost, not the hold, makes it fall)? With the paper's c ramped up from 0 over the first 1M env steps (and, in
 a 10M-step run, over the first 5M, long enough to learn to walk first), does it keep walking once c is paid,
-and (the same run trained on to 20M and 30M, each from a copy of the previous one's checkpoint) does it
+and (the same run trained on to 20M, 30M and 40M, each from a copy of the previous one's checkpoint) does it
 reach PPO-50Hz when it gets as many decisions? And two budgets with the RC car's dual step (0.05) from
 lambda = c = 0.005, where the defaults are 0.0025 from 0."""
 EVAL_EPISODES = 32

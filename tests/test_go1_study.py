@@ -12,7 +12,7 @@ from benchmarks.study import select_runs
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 7 + 3
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 3
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
@@ -29,13 +29,13 @@ def test_plan_starts_with_seed_zero_of_every_part():
     assert [(r.continues, r.steps) for r in long] == [(f"{m}_s1", 10_000_000) for m in ("PPO-50Hz", "TARC-4", "PPO-20Hz")]
     assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"]
     # besides them only the long warm-up probes have their own budget, each continuing the one before
-    warm = [f"TARC-4_c0.005_w5M_{n}M_s0" for n in (10, 20, 30)]
+    warm = [f"TARC-4_c0.005_w5M_{n}M_s0" for n in (10, 20, 30, 40)]
     assert {r.name for r in runs if r.steps} == {r.name for r in long} | set(warm)
     by_name = {r.name: r for r in runs}
     assert [(by_name[w].steps, by_name[w].continues) for w in warm] == [(10_000_000, None), (20_000_000, warm[0]),
-                                                                        (30_000_000, warm[1])]
+                                                                        (30_000_000, warm[1]), (40_000_000, warm[2])]
     assert all(cfg[w] == dict(variant="tarc", max_hold=4, cost=0.005, cost_warmup=5_000_000, seed=0) for w in warm)
-    assert names.index(warm[0]) < names.index(warm[1]) < names.index(warm[2])
+    assert names.index(warm[0]) < names.index(warm[1]) < names.index(warm[2]) < names.index(warm[3])
 
 
 def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
