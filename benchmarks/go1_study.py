@@ -299,8 +299,7 @@ def aggregate(args) -> dict[str, Any]:
     if figure1:
         from robots.go1.eval import plot_push_test
 
-        plot_push_test({**figure1["push_test"], "label": f"{figure1['method']}, {figure1['train']['env_steps'] / 1e6:.0f}M "
-                        "env steps"}, RESULTS / "go1_push_recovery.png")
+        plot_push_test({**figure1["push_test"], "label": figure1["name"]}, RESULTS / "go1_push_recovery.png")
     _write_note(summary)
     print((RESULTS / "go1_study.md").read_text())
     return summary
