@@ -287,8 +287,11 @@ def aggregate(args) -> dict[str, Any]:
     plot_learning_curves(curves, (("episode_return", "training episode return (unpenalised, pushes and DR on)"),
                                   ("queries_per_1000_steps", "queries per 1000 env steps")),
                          "Go1 joystick: learning curves (mean, band = min-max over seeds)", RESULTS / "go1_learning_curves.png")
-    if long:
-        plot_learning_curves({f"{r['method']} seed {r['seed']}": [r["train"]["curve"]] for r in longer},
+    if long:  # a run continued by a recorded longer one is the start of that one's curve: drawn once
+        names = {r["name"] for r in longer}
+        continued = {run.continues for run in plan() if run.continues and run.name in names}
+        plot_learning_curves({f"{r['method']} seed {r['seed']}": [r["train"]["curve"]] for r in longer
+                              if r["name"] not in continued},
                              (("episode_return", "training episode return (unpenalised, pushes and DR on)"),
                               ("queries_per_1000_steps", "queries per 1000 env steps")),
                              f"Go1 joystick: longer runs ({LONG_STEPS / 1e6:g}M env steps and more)", RESULTS / "go1_long_curves.png")
