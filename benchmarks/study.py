@@ -1,4 +1,4 @@
-"""What the run-by-run studies (``rccar_study``, ``vla_study``) share.
+"""What the run-by-run studies (``rccar_study``, ``go1_study``, ``vla_study``) share.
 
 A study is a plan of named runs. ``run`` trains the runs of the plan that are not done on Ray
 (``run_plan``): a local Ray instance with ``--workers`` CPUs by default, or an existing cluster with
@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-__all__ = ["run_plan", "select_runs", "recorded_steps", "progress", "progress_lines", "write_json", "merge_json", "dispatch", "ci",
-           "compare", "seed_summary", "fmt", "budget_table", "plot_learning_curves", "plot_budget"]
+__all__ = ["run_plan", "select_runs", "recorded_steps", "progress", "progress_lines", "write_json", "merge_json",
+           "dispatch", "ci", "compare", "seed_summary", "fmt", "budget_table", "plot_learning_curves", "plot_budget"]
 
 
 def write_json(path: Path, obj: Any) -> None:
