@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves,
-                              progress, progress_lines, recorded_steps, run_plan, seed_summary, select_runs,
+                              print_progress, recorded_steps, run_plan, seed_summary, select_runs,
                               write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -463,10 +463,8 @@ def main(argv: list[str] | None = None) -> None:
     pt.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
     args = p.parse_args(argv)
     if args.cmd == "status":
-        runs = select_runs(plan(), args.only, "go1_study")
-        rows = progress(runs, lambda r: RUNS / f"{r.name}.json", lambda r: r.steps or args.steps,
-                        Path(args.work).expanduser())
-        print("\n".join(progress_lines(rows)))
+        print_progress(select_runs(plan(), args.only, "go1_study"), lambda r: RUNS / f"{r.name}.json",
+                       lambda r: r.steps or args.steps, Path(args.work).expanduser())
         return
     if args.cmd == "push-test":
         add_push_tests([n for n in args.only.split(",") if n], Path(args.work).expanduser())

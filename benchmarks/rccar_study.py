@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves,
-                              progress, progress_lines, recorded_steps, run_plan, seed_summary, select_runs,
+                              print_progress, recorded_steps, run_plan, seed_summary, select_runs,
                               write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -551,9 +551,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.cmd == "status":
         study = STUDIES[args.study]
         steps = args.steps or study.steps
-        rows = progress(select_runs(plan(study), args.only, "rccar_study"), lambda r: study.runs / f"{r.name}.json",
-                        lambda r: steps, Path(args.work).expanduser() / study.work_subdir)
-        print("\n".join(progress_lines(rows)))
+        print_progress(select_runs(plan(study), args.only, "rccar_study"), lambda r: study.runs / f"{r.name}.json",
+                       lambda r: steps, Path(args.work).expanduser() / study.work_subdir)
         return
     dispatch(args, run_all, aggregate)
 

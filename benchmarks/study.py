@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-__all__ = ["run_plan", "select_runs", "recorded_steps", "progress", "progress_lines", "write_json", "merge_json",
+__all__ = ["run_plan", "select_runs", "recorded_steps", "progress", "progress_lines", "print_progress",
+           "write_json", "merge_json",
            "dispatch", "ci", "compare", "seed_summary", "fmt", "budget_table", "plot_learning_curves", "plot_budget"]
 
 
@@ -165,6 +166,12 @@ def progress_lines(rows: list[dict[str, Any]]) -> list[str]:
         out.append(line.rstrip())
     counts = {k: sum(r["state"] == k for r in rows) for k in ("done", "under way", "recorded", "not started")}
     return out + [", ".join(f"{n} {k}" for k, n in counts.items() if n)]
+
+
+def print_progress(runs: Sequence[Any], record: Callable[[Any], Path], target: Callable[[Any], int],
+                   work: Path) -> None:
+    """``status``: print :func:`progress_lines` of :func:`progress` (same arguments)."""
+    print("\n".join(progress_lines(progress(runs, record, target, work))))
 
 
 def dispatch(args, run_all, aggregate) -> None:
