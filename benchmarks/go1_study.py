@@ -3,7 +3,7 @@
     python -m benchmarks.go1_study run --workers 2      # resumable, built up run by run
     python -m benchmarks.go1_study aggregate            # table + plots from the committed run JSONs
     python -m benchmarks.go1_study run --steps 20000000 # extend every finished run (from its checkpoint)
-    python -m benchmarks.go1_study run --only long      # seed 1 of PPO-50Hz, TARC-4 and PPO-20Hz continued to 10M steps
+    python -m benchmarks.go1_study run --only long      # PPO-50Hz, PPO-20Hz (seeds 0-2) and TARC-4 (seed 1) at 10M steps
     python -m benchmarks.go1_study push-test --only NAME  # add the push-recovery test to a finished run's record
     python -m benchmarks.go1_study status               # which runs are done, under way (env steps, return) or not started
 
@@ -14,7 +14,8 @@ The plan, started in this order (so a study cut short still has every part):
 2. the hard budget: TARC-4 with K in {0.3, 0.4, 0.6, 0.7}, dual ascent on lambda (eq. 4), seed 0;
 3. seeds 1 and 2 of the main comparison;
 4. the longer runs (group ``long``, :data:`LONG_STEPS` env steps each): seed 1 of PPO-50Hz (the slowest,
-   so first), TARC-4 and PPO-20Hz, each continued from its main run's checkpoint where that is still on
+   so first), TARC-4 and PPO-20Hz, then seeds 0 and 2 of PPO-20Hz and PPO-50Hz (the references of the
+   long TARC-4 probes, with a spread over seeds), each continued from its main run's checkpoint where that is still on
    disk (a copy: the main run's folder is left as it is; otherwise from scratch, the same seed), to see
    whether TARC-4 leaves the collapse and how far each gets when the budget grows; reported apart.
 
@@ -66,7 +67,8 @@ MAIN = (("PPO-50Hz", dict(variant="fixed", rate=50.0)), ("PPO-20Hz", dict(varian
 BUDGETS = (0.3, 0.4, 0.6, 0.7)
 BUDGET_HOLD = 4
 LONG_STEPS = 10_000_000
-LONG = (("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1))
+LONG = (("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1), ("PPO-20Hz", 0), ("PPO-20Hz", 2), ("PPO-50Hz", 0),
+        ("PPO-50Hz", 2))
 PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)),
           *((f"TARC-4_K{k:g}_l{COST:g}", f"TARC-4 K={k:g} lambda0={COST:g} dual lr 0.05",
              dict(variant="tarc", max_hold=4, budget=k, lambda0=COST, dual_lr=0.05)) for k in (0.3, 0.4)),

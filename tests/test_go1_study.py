@@ -23,10 +23,12 @@ def test_plan_starts_with_seed_zero_of_every_part():
     assert cfg["TARC-4_K0.3_s0"] == dict(variant="tarc", max_hold=4, budget=0.3, seed=0)
     assert cfg["TARC-4_K0.3_l0.005_s0"] == dict(variant="tarc", max_hold=4, budget=0.3, lambda0=0.005, dual_lr=0.05,
                                                 seed=0)
-    # the longer runs come last, continue seed 1 of their main run, and have their own budget
+    # the longer runs come last, continue the same seed of their main run, and have their own budget
     long = [r for r in runs if r.group == "long"]
-    assert runs[-3:] == long and [r.name for r in long] == ["PPO-50Hz_s1_10M", "TARC-4_s1_10M", "PPO-20Hz_s1_10M"]
-    assert [(r.continues, r.steps) for r in long] == [(f"{m}_s1", 10_000_000) for m in ("PPO-50Hz", "TARC-4", "PPO-20Hz")]
+    pairs = [("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1), ("PPO-20Hz", 0), ("PPO-20Hz", 2), ("PPO-50Hz", 0),
+             ("PPO-50Hz", 2)]
+    assert runs[-len(pairs):] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
+    assert [(r.continues, r.steps) for r in long] == [(f"{m}_s{s}", 10_000_000) for m, s in pairs]
     assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"]
     # besides them only the long warm-up probes have their own budget, each continuing the one before
     warm = [f"TARC-4_c0.005_w5M_{n}M_s0" for n in (10, 20, 30, 40)]
