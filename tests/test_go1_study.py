@@ -12,7 +12,7 @@ from benchmarks.study import select_runs
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 3
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
