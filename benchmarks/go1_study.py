@@ -4,6 +4,7 @@
     python -m benchmarks.go1_study aggregate            # table + plots from the committed run JSONs
     python -m benchmarks.go1_study run --steps 20000000 # extend every finished run (from its checkpoint)
     python -m benchmarks.go1_study run --only long      # PPO-50Hz, PPO-20Hz (seeds 0-2) and TARC-4 (seed 1) at 10M steps
+    python -m benchmarks.go1_study run --only TARC-4_c0.005_w5M_10M_s1,TARC-4_c0.005_w5M_20M_s1  # a warm-up chain
     python -m benchmarks.go1_study push-test --only NAME  # add the push-recovery test to a finished run's record
     python -m benchmarks.go1_study status               # which runs are done, under way (env steps, return) or not started
 
@@ -17,7 +18,9 @@ The plan, started in this order (so a study cut short still has every part):
    so first), TARC-4 and PPO-20Hz, then seeds 0 and 2 of PPO-20Hz and PPO-50Hz (the references of the
    long TARC-4 probes, with a spread over seeds), each continued from its main run's checkpoint where that is still on
    disk (a copy: the main run's folder is left as it is; otherwise from scratch, the same seed), to see
-   whether TARC-4 leaves the collapse and how far each gets when the budget grows; reported apart.
+   whether TARC-4 leaves the collapse and how far each gets when the budget grows; reported apart;
+5. seeds 1 and 2 of the warm-up chain (:func:`warm_chain`: TARC-4 with c ramped in over 5M env steps, trained
+   to 10M, 20M, 30M and 40M, seed 0 being a probe), so the longer runs compare over seeds at each budget.
 
 Each run trains with ``tarc go1 train``'s code (Playground's Go1 PPO settings, domain randomisation and
 pushes on), then is scored on the three fixed 20-s scenarios of ``robots.go1.scenarios`` (the same
@@ -73,19 +76,19 @@ PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)
           *((f"TARC-4_K{k:g}_l{COST:g}", f"TARC-4 K={k:g} lambda0={COST:g} dual lr 0.05",
              dict(variant="tarc", max_hold=4, budget=k, lambda0=COST, dual_lr=0.05)) for k in (0.3, 0.4)),
           ("TARC-4_c0.005_w1M", "TARC-4 c=0.005 warm-up 1M", dict(variant="tarc", max_hold=4, cost=COST,
-                                                                   cost_warmup=1_000_000)),
-          ("TARC-4_c0.005_w5M_10M", "TARC-4 c=0.005 warm-up 5M", dict(variant="tarc", max_hold=4, cost=COST,
-                                                                       cost_warmup=5_000_000), LONG_STEPS),
-          *((f"TARC-4_c0.005_w5M_{n}M", f"TARC-4 c=0.005 warm-up 5M, {n}M steps",
-             dict(variant="tarc", max_hold=4, cost=COST, cost_warmup=5_000_000), n * 1_000_000,
-             f"TARC-4_c0.005_w5M_{n - 10}M_s0") for n in (20, 30, 40)))
-"""Targeted seed-0 runs on the TARC-4 collapse, ``(name, label, settings[, env steps[, run continued]])``:
-without the query cost, does TARC-4 learn to stand and walk as PPO-50Hz does at the same budget (then the
-cost, not the hold, makes it fall)? With the paper's c ramped up from 0 over the first 1M env steps (and, in
-a 10M-step run, over the first 5M, long enough to learn to walk first), does it keep walking once c is paid,
-and (the same run trained on to 20M, 30M and 40M, each from a copy of the previous one's checkpoint) does it
-reach PPO-50Hz when it gets as many decisions? And two budgets with the RC car's dual step (0.05) from
-lambda = c = 0.005, where the defaults are 0.0025 from 0."""
+                                                                   cost_warmup=1_000_000)))
+"""Targeted seed-0 runs on the TARC-4 collapse, ``(name, label, settings)``: without the query cost, does
+TARC-4 learn to stand and walk as PPO-50Hz does at the same budget (then the cost, not the hold, makes it
+fall)? With the paper's c ramped up from 0 over the first 1M env steps, does it keep walking once c is paid?
+Two budgets with the RC car's dual step (0.05) from lambda = c = 0.005, where the defaults are 0.0025 from 0.
+The warm-up chain (:func:`warm_chain`) follows them."""
+WARM_UP = 5_000_000
+WARM_BUDGETS = (10, 20, 30, 40)
+WARM_SEEDS = (1, 2)
+"""The warm-up chain: TARC-4 with c ramped in over the first :data:`WARM_UP` env steps (long enough to learn
+to walk first), trained to each of :data:`WARM_BUDGETS` (millions of env steps), each budget from a copy of
+the previous one's checkpoint, so each keeps its own record. 40M gives TARC-4 as many decisions as
+PPO-50Hz at 10M. Seed 0 is a probe of the plan; :data:`WARM_SEEDS` repeat it at the plan's end."""
 EVAL_EPISODES = 32
 PAPER = {"tarc_queries_per_1000": 365, "tarc_vs_ppo50_delta": -0.45, "tarc_vs_ppo20_delta": 1.93,
          "tarc_seed_rewards": (29.7, 30.6), "ppo20_seed_rewards": (21.5, 31.7)}
@@ -111,11 +114,20 @@ def plan() -> list[Run]:
     main = [Run(f"{m}_s{s}", m, "main", s, {**kw, "seed": s}) for s in SEEDS for m, kw in MAIN]
     budget = [Run(f"TARC-{BUDGET_HOLD}_K{k:g}_s0", f"TARC-{BUDGET_HOLD} K={k:g}", "budget", 0,
                   dict(variant="tarc", max_hold=BUDGET_HOLD, budget=k, seed=0)) for k in BUDGETS]
-    probe = [Run(f"{name}_s0", method, "probe", 0, {**kw, "seed": 0}, *steps) for name, method, kw, *steps in PROBES]
+    probe = [Run(f"{name}_s0", method, "probe", 0, {**kw, "seed": 0}) for name, method, kw in PROBES] + warm_chain(0)
     kw = dict(MAIN)
     long = [Run(f"{m}_s{s}_{LONG_STEPS // 1_000_000}M", m, "long", s, {**kw[m], "seed": s}, LONG_STEPS, f"{m}_s{s}")
             for m, s in LONG]
-    return main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long
+    return main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long + [r for s in WARM_SEEDS for r in warm_chain(s)]
+
+
+def warm_chain(seed: int) -> list[Run]:
+    """The warm-up chain of one seed (:data:`WARM_BUDGETS`), each run continuing the one before."""
+    stem, warm = f"TARC-4_c{COST:g}_w{WARM_UP // 1_000_000}M", f"warm-up {WARM_UP // 1_000_000}M"
+    cfg = dict(variant="tarc", max_hold=4, cost=COST, cost_warmup=WARM_UP, seed=seed)
+    return [Run(f"{stem}_{n}M_s{seed}", f"TARC-4 c={COST:g} {warm}" + (f", {n}M steps" if i else ""), "probe", seed,
+                cfg, n * 1_000_000, f"{stem}_{WARM_BUDGETS[i - 1]}M_s{seed}" if i else None)
+            for i, n in enumerate(WARM_BUDGETS)]
 
 
 def _done(run: Run, steps: int) -> bool:
@@ -138,6 +150,18 @@ def decisions(curve: list[dict[str, Any]]) -> list[float]:
         total += (c["env_steps"] - prev) * c["queries_per_1000_steps"] / 1000
         prev = c["env_steps"]
         out.append(total)
+    return out
+
+
+def budget_groups(recs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Records grouped by method and step budget, smallest budget first: the seeds, each metric's values per
+    seed (``per_seed``) and its :func:`seed_summary`."""
+    out = []
+    for m, n in sorted({(r["method"], r["config"]["steps"]) for r in recs}, key=lambda k: (k[1], k[0])):
+        rs = sorted((r for r in recs if r["method"] == m and r["config"]["steps"] == n), key=lambda r: r["seed"])
+        per = {k: [r["summary"][k] for r in rs] for k in METRICS}
+        out.append({"method": m, "env_steps": n, "seeds": [r["seed"] for r in rs], "per_seed": per,
+                    **{k: seed_summary(v) for k, v in per.items()}})
     return out
 
 
@@ -253,7 +277,7 @@ def aggregate(args) -> dict[str, Any]:
             f"wall-clock per run {min(wall) / 60:.0f}-{max(wall) / 60:.0f} min on 1 CPU thread, shared machine)")
     def probe_row(r: dict[str, Any]) -> dict[str, Any]:
         curve, warmup = r["train"]["curve"], r["config"].get("cost_warmup", 0)
-        return {"method": r["method"], "c": r["config"]["cost"], "cost_warmup": warmup,
+        return {"method": r["method"], "seed": r["seed"], "c": r["config"]["cost"], "cost_warmup": warmup,
                 "return_at_warmup_end": next((c["episode_return"] for c in curve if c["env_steps"] >= warmup), None),
                 "env_steps": r["train"]["env_steps"],
                 "train_ratio": float(np.mean([c["query_ratio"] for c in curve[-5:]])),
@@ -271,6 +295,11 @@ def aggregate(args) -> dict[str, Any]:
     longer = [r for r in recs if r["group"] == "long" or (r["group"] == "probe" and r["config"]["steps"] >= LONG_STEPS)]
     ppo50 = next((r["train"]["curve"] for r in longer if r["method"] == "PPO-50Hz"), None)
     long = [long_row(r) for r in longer]
+    at_budget = budget_groups(longer)
+    refs = [g for g in at_budget if g["method"] in ("PPO-50Hz", "PPO-20Hz")]
+    long_comparisons = {f"{g['method']} vs {b['method']} ({b['env_steps'] / 1e6:g}M)":
+                        {k: compare(g["per_seed"][k], b["per_seed"][k]) for k in ("unpenalized_reward", "penalized_reward")}
+                        for g in at_budget if g["method"].startswith("TARC") for b in refs}
     reference = {m: {"env_steps": int(np.mean([r["train"]["env_steps"] for r in main if r["method"] == m])),
                      "final_train_return": float(np.mean([r["train"]["curve"][-1]["episode_return"] for r in main
                                                           if r["method"] == m]))} for m in methods}
@@ -280,7 +309,8 @@ def aggregate(args) -> dict[str, Any]:
     tarc_pushed = [r for r in recs if r.get("push_test") and r["config"]["variant"] == "tarc"]
     figure1 = max(tarc_pushed, key=lambda r: (not r["push_test"]["fell"], r["train"]["env_steps"]), default=None)
     summary = {"methods": methods, "table": table, "by_scenario": by_scenario, "comparisons": comparisons,
-               "probes": probes, "probe_reference": reference, "long": long, "push_tests": pushed,
+               "probes": probes, "probe_reference": reference, "long": long, "long_by_budget": at_budget,
+               "long_comparisons": long_comparisons, "push_tests": pushed,
                "push_figure": figure1["name"] if figure1 else None, "budget_study": budget,
                "budget_note": note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
                "paper": {"steps": PAPER_STEPS, "envs": PAPER_ENVS, **PAPER}}
@@ -310,6 +340,20 @@ def aggregate(args) -> dict[str, Any]:
     return summary
 
 
+def claim_lines(comparisons: dict[str, dict[str, Any]]) -> list[str]:
+    """One line per comparison of the unpenalised reward over seeds (difference, CI, permutation, TOST)."""
+    out = []
+    for name, c in comparisons.items():
+        u = c["unpenalized_reward"]
+        if "delta" not in u:
+            out.append(f"- **{name}**: needs >= 2 seeds of each ({u['n'][0]} and {u['n'][1]} so far).")
+            continue
+        out.append(f"- **{name}**, unpenalised reward: delta {u['delta']:+.2f} (bootstrap CI {u['delta_ci'][0]:+.2f} to "
+                   f"{u['delta_ci'][1]:+.2f}), permutation p = {u['permutation_p']:.3f}, TOST p = {u['tost_p']:.3f} "
+                   f"({'equivalent within 5%' if u['equivalent'] else 'not shown equivalent within 5%'}).")
+    return out
+
+
 def _write_note(s: dict[str, Any]) -> None:
     t = s["table"]
     cell = lambda m, k, d=2: (f"{fmt(t[m][k]['mean'], d)} [{fmt(t[m][k]['ci'][0], d)}, "  # noqa: E731
@@ -331,16 +375,8 @@ def _write_note(s: dict[str, Any]) -> None:
     for m, row in s["by_scenario"].items():
         out.append(f"| {m} | " + " | ".join(f"{fmt(v['mean'])} ({', '.join(fmt(x) for x in v['seeds'])})"
                                            for v in row.values()) + " |")
-    out += ["", "## The paper's claims", ""]
+    out += ["", "## The paper's claims", ""] + claim_lines(s["comparisons"])
     p = s["paper"]
-    for name, c in s["comparisons"].items():
-        u = c["unpenalized_reward"]
-        if "delta" not in u:
-            out.append(f"- **{name}**: needs >= 2 seeds of each ({u['n'][0]} and {u['n'][1]} so far).")
-            continue
-        out.append(f"- **{name}**, unpenalised reward: delta {u['delta']:+.2f} (bootstrap CI {u['delta_ci'][0]:+.2f} to "
-                   f"{u['delta_ci'][1]:+.2f}), permutation p = {u['permutation_p']:.3f}, TOST p = {u['tost_p']:.3f} "
-                   f"({'equivalent within 5%' if u['equivalent'] else 'not shown equivalent within 5%'}).")
     if "TARC-4" in t and t["TARC-4"]["fall_fraction"]["mean"] >= 0.5:
         out.append(f"- **TARC-4 falls** in {100 * t['TARC-4']['fall_fraction']['mean']:.0f}% of the scenario episodes, so its "
                    "rate below is not comparable. While the reward (clipped at 0 per step, the termination penalty "
@@ -376,18 +412,19 @@ def _write_note(s: dict[str, Any]) -> None:
         if free:
             out += ["", binding_line(s["budget_study"], free["train_ratio"], f"TARC-{BUDGET_HOLD}")]
     if s.get("probes"):
-        out += ["", "## Targeted runs (seed 0)", "",
-                "| run | c | env steps | final training return | unpenalised (scenarios) | queries / 1000 steps | falls |",
-                "|---|---|---|---|---|---|---|"]
-        out += [f"| {r['method']} | {r['c']:g} | {r['env_steps']:,} | {r['final_train_return']:.3f} | "
+        out += ["", "## Targeted runs", "",
+                "| run | seed | c | env steps | final training return | unpenalised (scenarios) | queries / 1000 steps | falls |",
+                "|---|---|---|---|---|---|---|---|"]
+        out += [f"| {r['method']} | {r['seed']} | {r['c']:g} | {r['env_steps']:,} | {r['final_train_return']:.3f} | "
                 f"{r['unpenalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} | {100 * r['fall_fraction']:.0f}% |"
                 for r in s["probes"]]
-        out += [f"| {m} (main, mean of seeds) | - | {v['env_steps']:,} | {v['final_train_return']:.3f} | "
+        out += [f"| {m} (main, mean of seeds) | - | - | {v['env_steps']:,} | {v['final_train_return']:.3f} | "
                 f"{t[m]['unpenalized_reward']['mean']:.2f} | {t[m]['queries_per_1000_steps']['mean']:.0f} | "
                 f"{100 * t[m]['fall_fraction']['mean']:.0f}% |" for m, v in s["probe_reference"].items()]
         out += ["", "With c = 0 the hold is free: a TARC-4 that learns like PPO-50Hz here while TARC-4 at c = 0.005 falls "
                 "shows that the cost, paid per decision while the clipped task reward is still ~0, drives the collapse."]
-        warms = sorted((r for r in s["probes"] if r.get("cost_warmup")), key=lambda r: r["cost_warmup"])
+        warms = sorted((r for r in s["probes"] if r.get("cost_warmup")),
+                       key=lambda r: (r["cost_warmup"], r["seed"], r["env_steps"]))
         warm = warms[0] if warms else None
         free = next((r for r in s["probes"] if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
         if warm and free and warm["fall_fraction"] >= 0.5:
@@ -401,7 +438,8 @@ def _write_note(s: dict[str, Any]) -> None:
                f"{main_tarc['unpenalized_reward']['mean']:.2f}, {100 * main_tarc['fall_fraction']['mean']:.0f}% falls)"
                if main_tarc else "")
         for r in warms[1:]:
-            out += ["", f"Ramped in over the first {r['cost_warmup']:,} of {r['env_steps']:,} env steps ({r['method']}): "
+            out += ["", f"Ramped in over the first {r['cost_warmup']:,} of {r['env_steps']:,} env steps ({r['method']}, "
+                    f"seed {r['seed']}): "
                     f"with c paid in full from there, the training episode return goes from {r['return_at_warmup_end']:.3f} "
                     f"to {r['final_train_return']:.3f}; on the scenarios {r['unpenalized_reward']:.2f} unpenalised, "
                     f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps{ref}."]
@@ -423,6 +461,21 @@ def _write_note(s: dict[str, Any]) -> None:
                        f"{100 * r['fall_fraction']:.0f}% | {then} |")
         out += ["", "Each PPO iteration learns from the same number of decisions, so a TARC-4 that holds ~4 steps gets ~1/4 "
                 "of PPO-50Hz's iterations per env step; the decisions columns compare the two at equal PPO data.",
+                "", "### Over seeds, at each budget", "",
+                "| run | env steps | seed(s) | unpenalised: mean [95% CI] (per seed) | penalised | queries / 1000 steps | "
+                "falls |", "|---|---|---|---|---|---|---|"]
+        for g in s["long_by_budget"]:
+            u = g["unpenalized_reward"]
+            band = f" [{u['ci'][0]:.2f}, {u['ci'][1]:.2f}]" if len(g["seeds"]) > 1 else ""
+            out.append(f"| {g['method']} | {g['env_steps']:,} | {', '.join(map(str, g['seeds']))} | {u['mean']:.2f}"
+                       f"{band} ({', '.join(f'{x:.2f}' for x in u['seeds'])}) | "
+                       f"{g['penalized_reward']['mean']:.2f} | {g['queries_per_1000_steps']['mean']:.0f} | "
+                       f"{100 * g['fall_fraction']['mean']:.0f}% |")
+        cmp = s["long_comparisons"]
+        ready = {k: c for k, c in cmp.items() if "delta" in c["unpenalized_reward"]}
+        waiting = [f"{k} ({'/'.join(map(str, c['unpenalized_reward']['n']))})" for k, c in cmp.items() if k not in ready]
+        out += [""] + claim_lines(ready) + ([f"- Waiting for >= 2 seeds of each (seeds so far): {'; '.join(waiting)}."]
+                                            if waiting else []) + [
                 "", "Learning curves: `go1_long_curves.png`."]
     if s.get("push_tests"):
         out += ["", "## Push recovery (figure 1)", "",

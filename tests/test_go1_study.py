@@ -12,7 +12,7 @@ from benchmarks.study import select_runs
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
@@ -23,21 +23,24 @@ def test_plan_starts_with_seed_zero_of_every_part():
     assert cfg["TARC-4_K0.3_s0"] == dict(variant="tarc", max_hold=4, budget=0.3, seed=0)
     assert cfg["TARC-4_K0.3_l0.005_s0"] == dict(variant="tarc", max_hold=4, budget=0.3, lambda0=0.005, dual_lr=0.05,
                                                 seed=0)
-    # the longer runs come last, continue the same seed of their main run, and have their own budget
+    # the longer runs come last but the repeated warm-up chains, continue the same seed of their main run, and have their own budget
     long = [r for r in runs if r.group == "long"]
     pairs = [("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1), ("PPO-20Hz", 0), ("PPO-20Hz", 2), ("PPO-50Hz", 0),
              ("PPO-50Hz", 2)]
-    assert runs[-len(pairs):] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
+    assert runs[-len(pairs) - 8:-8] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
     assert [(r.continues, r.steps) for r in long] == [(f"{m}_s{s}", 10_000_000) for m, s in pairs]
     assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"]
-    # besides them only the long warm-up probes have their own budget, each continuing the one before
-    warm = [f"TARC-4_c0.005_w5M_{n}M_s0" for n in (10, 20, 30, 40)]
-    assert {r.name for r in runs if r.steps} == {r.name for r in long} | set(warm)
+    # besides them only the warm-up chains have their own budget, each run continuing the one before of its seed;
+    # seed 0's is a probe before seeds 1-2 of the main runs, seeds 1 and 2 repeat it after everything else
     by_name = {r.name: r for r in runs}
-    assert [(by_name[w].steps, by_name[w].continues) for w in warm] == [(10_000_000, None), (20_000_000, warm[0]),
-                                                                        (30_000_000, warm[1]), (40_000_000, warm[2])]
-    assert all(cfg[w] == dict(variant="tarc", max_hold=4, cost=0.005, cost_warmup=5_000_000, seed=0) for w in warm)
-    assert names.index(warm[0]) < names.index(warm[1]) < names.index(warm[2]) < names.index(warm[3])
+    chains = {s: [f"TARC-4_c0.005_w5M_{n}M_s{s}" for n in (10, 20, 30, 40)] for s in (0, 1, 2)}
+    assert {r.name for r in runs if r.steps} == {r.name for r in long} | {w for c in chains.values() for w in c}
+    for s, warm in chains.items():
+        assert [(by_name[w].steps, by_name[w].continues) for w in warm] == [(10_000_000, None), (20_000_000, warm[0]),
+                                                                            (30_000_000, warm[1]), (40_000_000, warm[2])]
+        assert all(cfg[w] == dict(variant="tarc", max_hold=4, cost=0.005, cost_warmup=5_000_000, seed=s) for w in warm)
+        assert names.index(warm[0]) < names.index(warm[1]) < names.index(warm[2]) < names.index(warm[3])
+    assert names.index(chains[0][-1]) < names.index("PPO-50Hz_s1") and names[-8:] == chains[1] + chains[2]
 
 
 def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
@@ -104,10 +107,10 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert "cannot make fewer than 333 queries per 1000 steps" in md and "at 360 per 1000 it stays in their range" in md
     p = next(p for p in s["probes"] if p["c"] == 0)
     assert len(s["probes"]) == 3 and p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
-    assert "| TARC-4 c=0 | 0 | 6,000 | 5.000 | 13.00 | 700 | 0% |" in md
+    assert "| TARC-4 c=0 | 0 | 0 | 6,000 | 5.000 | 13.00 | 700 | 0% |" in md
     # the short warm-up is read against c = 0; the longer one says whether TARC-4 kept walking once c is paid
     assert "Ramping c in from 0 over the first 1,000 env steps (TARC-4 c=0.005 warm-up 1k) does not avoid it" in md
-    assert ("Ramped in over the first 3,000 of 6,000 env steps (TARC-4 c=0.005 warm-up 3k): with c paid in full from "
+    assert ("Ramped in over the first 3,000 of 6,000 env steps (TARC-4 c=0.005 warm-up 3k, seed 0): with c paid in full from "
             "there, the training episode return goes from 2.000 to 5.000; on the scenarios 21.00 unpenalised, 25% falls, "
             "300 queries / 1000 steps (TARC-4 with the constant c at 6,000 steps: 31.15, 0% falls).") in md
     assert (tmp_path / "go1_learning_curves.png").stat().st_size > 0 and (tmp_path / "go1_budget.png").stat().st_size > 0
@@ -121,6 +124,37 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     # the push test of the longest TARC run that stays up is the study's figure 1
     assert s["push_figure"] == "TARC-4_s1_10M" and (tmp_path / "go1_push_recovery.png").stat().st_size > 0
     assert "| TARC-4 (TARC-4_s1_10M) | 6,000 | 12.5 | 50.0 | 12.5 | 475 | no |" in md
+
+
+def test_longer_runs_are_compared_over_seeds_at_each_budget(tmp_path, monkeypatch):
+    monkeypatch.setattr(study, "RESULTS", tmp_path)
+    monkeypatch.setattr(study, "RUNS", tmp_path / "go1_runs")
+    (tmp_path / "go1_runs").mkdir()
+    recs = [_record(f"PPO-50Hz_s{s}", "PPO-50Hz", "main", s, 5.0, 1000) for s in (0, 1)]
+    for m, q, r, seeds in (("PPO-50Hz", 1000, 20.0, (0, 1, 2)), ("PPO-20Hz", 400, 19.0, (1,))):
+        recs += [_record(f"{m}_s{s}_10M", m, "long", s, r + 0.1 * s, q) for s in seeds]
+    recs += [_record(f"TARC-4_c0.005_w5M_30M_s{s}", "TARC-4 c=0.005 warm-up 5M, 30M steps", "probe", s, 20.05 + 0.1 * s,
+                     270) for s in (0, 1)]
+    for r in recs:
+        r["config"].update(variant="fixed" if r["method"].startswith("PPO") else "tarc", cost=0.005)
+        if r["group"] != "main":
+            r["config"]["steps"] = 30_000_000 if r["method"].startswith("TARC") else 10_000_000
+        (tmp_path / "go1_runs" / f"{r['name']}.json").write_text(json.dumps(r))
+    s = study.aggregate(argparse.Namespace())
+    groups = {(g["method"], g["env_steps"]): g for g in s["long_by_budget"]}
+    assert list(groups) == [("PPO-20Hz", 10_000_000), ("PPO-50Hz", 10_000_000),
+                            ("TARC-4 c=0.005 warm-up 5M, 30M steps", 30_000_000)]
+    ppo = groups[("PPO-50Hz", 10_000_000)]
+    assert ppo["seeds"] == [0, 1, 2] and abs(ppo["unpenalized_reward"]["mean"] - 21.1) < 1e-9
+    c = s["long_comparisons"]["TARC-4 c=0.005 warm-up 5M, 30M steps vs PPO-50Hz (10M)"]["unpenalized_reward"]
+    assert c["n"] == [2, 3] and abs(c["delta"] - (21.1 - 21.1)) < 1e-9 and c["equivalent"]
+    assert s["long_comparisons"]["TARC-4 c=0.005 warm-up 5M, 30M steps vs PPO-20Hz (10M)"]["unpenalized_reward"] == {
+        "n": [2, 1]}
+    md = (tmp_path / "go1_study.md").read_text()
+    assert "| PPO-50Hz | 10,000,000 | 0, 1, 2 | 21.10 [" in md and "(21.00, 21.10, 21.20) |" in md
+    assert "| PPO-20Hz | 10,000,000 | 1 | 20.10 (20.10) |" in md
+    assert "- **TARC-4 c=0.005 warm-up 5M, 30M steps vs PPO-50Hz (10M)**, unpenalised reward: delta +0.00" in md
+    assert "Waiting for >= 2 seeds of each (seeds so far): TARC-4 c=0.005 warm-up 5M, 30M steps vs PPO-20Hz (10M) (2/1)." in md
 
 
 def test_decisions_count_the_ppo_samples_along_a_history():
