@@ -154,14 +154,13 @@ def decisions(curve: list[dict[str, Any]]) -> list[float]:
 
 
 def budget_groups(recs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Records grouped by method and step budget, smallest budget first: the seeds, each metric's values per
-    seed (``per_seed``) and its :func:`seed_summary`."""
+    """Records grouped by method and step budget, smallest budget first: the seeds and each metric's
+    :func:`seed_summary` (whose ``seeds`` are the per-seed values)."""
     out = []
     for m, n in sorted({(r["method"], r["config"]["steps"]) for r in recs}, key=lambda k: (k[1], k[0])):
         rs = sorted((r for r in recs if r["method"] == m and r["config"]["steps"] == n), key=lambda r: r["seed"])
-        per = {k: [r["summary"][k] for r in rs] for k in METRICS}
-        out.append({"method": m, "env_steps": n, "seeds": [r["seed"] for r in rs], "per_seed": per,
-                    **{k: seed_summary(v) for k, v in per.items()}})
+        out.append({"method": m, "env_steps": n, "seeds": [r["seed"] for r in rs],
+                    **{k: seed_summary([r["summary"][k] for r in rs]) for k in METRICS}})
     return out
 
 
@@ -298,7 +297,7 @@ def aggregate(args) -> dict[str, Any]:
     at_budget = budget_groups(longer)
     refs = [g for g in at_budget if g["method"] in ("PPO-50Hz", "PPO-20Hz")]
     long_comparisons = {f"{g['method']} vs {b['method']} ({b['env_steps'] / 1e6:g}M)":
-                        {k: compare(g["per_seed"][k], b["per_seed"][k]) for k in ("unpenalized_reward", "penalized_reward")}
+                        {k: compare(g[k]["seeds"], b[k]["seeds"]) for k in ("unpenalized_reward", "penalized_reward")}
                         for g in at_budget if g["method"].startswith("TARC") for b in refs}
     reference = {m: {"env_steps": int(np.mean([r["train"]["env_steps"] for r in main if r["method"] == m])),
                      "final_train_return": float(np.mean([r["train"]["curve"][-1]["episode_return"] for r in main
@@ -340,17 +339,22 @@ def aggregate(args) -> dict[str, Any]:
     return summary
 
 
-def claim_lines(comparisons: dict[str, dict[str, Any]]) -> list[str]:
-    """One line per comparison of the unpenalised reward over seeds (difference, CI, permutation, TOST)."""
-    out = []
+def claim_lines(comparisons: dict[str, dict[str, Any]], pending_together: bool = False) -> list[str]:
+    """One line per comparison of the unpenalised reward over seeds (difference, CI, permutation, TOST); one
+    per comparison still short of 2 seeds a side, or (``pending_together``) one line listing them all."""
+    out, pending = [], []
     for name, c in comparisons.items():
         u = c["unpenalized_reward"]
         if "delta" not in u:
-            out.append(f"- **{name}**: needs >= 2 seeds of each ({u['n'][0]} and {u['n'][1]} so far).")
+            pending.append(f"{name} ({u['n'][0]}/{u['n'][1]})")
+            if not pending_together:
+                out.append(f"- **{name}**: needs >= 2 seeds of each ({u['n'][0]} and {u['n'][1]} so far).")
             continue
         out.append(f"- **{name}**, unpenalised reward: delta {u['delta']:+.2f} (bootstrap CI {u['delta_ci'][0]:+.2f} to "
                    f"{u['delta_ci'][1]:+.2f}), permutation p = {u['permutation_p']:.3f}, TOST p = {u['tost_p']:.3f} "
                    f"({'equivalent within 5%' if u['equivalent'] else 'not shown equivalent within 5%'}).")
+    if pending_together and pending:
+        out.append(f"- Waiting for >= 2 seeds of each (seeds so far): {'; '.join(pending)}.")
     return out
 
 
@@ -471,11 +475,7 @@ def _write_note(s: dict[str, Any]) -> None:
                        f"{band} ({', '.join(f'{x:.2f}' for x in u['seeds'])}) | "
                        f"{g['penalized_reward']['mean']:.2f} | {g['queries_per_1000_steps']['mean']:.0f} | "
                        f"{100 * g['fall_fraction']['mean']:.0f}% |")
-        cmp = s["long_comparisons"]
-        ready = {k: c for k, c in cmp.items() if "delta" in c["unpenalized_reward"]}
-        waiting = [f"{k} ({'/'.join(map(str, c['unpenalized_reward']['n']))})" for k, c in cmp.items() if k not in ready]
-        out += [""] + claim_lines(ready) + ([f"- Waiting for >= 2 seeds of each (seeds so far): {'; '.join(waiting)}."]
-                                            if waiting else []) + [
+        out += [""] + claim_lines(s["long_comparisons"], pending_together=True) + [
                 "", "Learning curves: `go1_long_curves.png`."]
     if s.get("push_tests"):
         out += ["", "## Push recovery (figure 1)", "",
