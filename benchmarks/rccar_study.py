@@ -23,7 +23,10 @@ other seeds of 1. and 2.):
 2. the hard constraint (paper figure 3 on this platform): TARC-5 with budget K in {0.3, 0.4, 0.6, 0.7}
    (seed 0; paper study: seeds 0-4);
 3. the soft-constraint sensitivity (appendix C): TARC-4 with c in {0.01, 0.03, 0.3, 1.0}, seed 0
-   (c = 0.1 is the main comparison's TARC-4).
+   (c = 0.1 is the main comparison's TARC-4);
+4. paper study: targeted seed-0 probes of the hard constraint, and an ablation over seeds 0-4, TARC-4
+   with its hold pinned at 4 (``--pin-hold``), which tells why TARC-4 trails PPO-7.5Hz at the rate it
+   settles at (``--only ablation`` starts it; it is last in the plan).
 
 ``aggregate`` builds the table (per-method mean and bootstrap CI over seeds; TARC-i vs its matched
 fixed rate and vs PPO-30Hz with the exact permutation p and TOST at 5 % of the baseline mean; the
@@ -39,7 +42,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves,
                               print_progress, recorded_steps, run_plan, seed_summary, select_runs,
@@ -69,6 +72,25 @@ PROBES = (("TARC-5_c0", "TARC-5 c=0", dict(variant="tarc", max_hold=5, cost=0.0)
 budget sweep started from lambda = 0.1 instead of the default 0 (from there the first updates push the policy to
 its longest hold, and once lambda is 0 the task reward's weak pull does not bring it back up to K); and a budget
 below TARC-10's free ratio (K = 0.15)."""
+
+
+class Ablation(NamedTuple):
+    """A targeted run, over the main seeds, that removes one part of a TARC-i: read against the TARC-i
+    (``free``) and the fixed rate it settles at (``fixed``)."""
+
+    name: str
+    method: str
+    cfg: dict[str, Any]
+    free: str
+    fixed: str
+
+
+ABLATIONS = (Ablation("TARC-4-pinned", "TARC-4 pinned", dict(variant="tarc", max_hold=4, pin_hold=True),
+                      "TARC-4", "PPO-7.5Hz"),)
+"""TARC-4 with its hold pinned at 4 (time feature, c = 0.1 and the per-decision returns kept, no duration head).
+TARC-4 settles at 7.5 Hz, always its longest hold, yet trails PPO-7.5Hz at that rate: if the pinned run scores like
+PPO-7.5Hz, learning the hold (its exploration and entropy) costs the reward; if it scores like TARC-4, the rest of
+the formulation does (the time feature, the query cost)."""
 MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
            "TARC-9": "PPO-7.5Hz"}
 """Matched fixed rates: the paper pairs TARC-4 with 10 Hz and TARC-5 with 7.5 Hz (appendix C); TARC-10
@@ -79,6 +101,7 @@ PAPER_TRAVEL_REDUCTION = 0.21
 TRAIN_SET_SEED = 777
 EVAL_SETS = {"eval": "evaluation starts (nominal pose +- 0.1 m, +- 0.1 pi, randomised car; the paper's)",
              "eval_train_starts": "training-start distribution (x in [1, 3], y in [-2.3, 1.5], any heading)"}
+SET_NAMES = {"eval": "evaluation starts", "eval_train_starts": "training starts"}
 METRICS = ("penalized_reward", "unpenalized_reward", "control_frequency_hz", "queries_per_episode",
            "throttle_travel", "parked_fraction", "discounted_query_ratio")
 
@@ -95,6 +118,7 @@ class Study:
     methods: tuple                  # the main comparison's (method, config) pairs
     work_subdir: str = ""           # its checkpoints' folder below --work
     probes: tuple = ()              # targeted seed-0 runs (PROBES)
+    ablations: tuple = ()           # targeted runs over the seeds (ABLATIONS)
 
     @property
     def runs(self) -> Path:
@@ -107,7 +131,8 @@ class Study:
 
 STUDIES = {
     "cpu": Study("cpu", "rccar", 3_000_000, 256, (0,), MAIN),
-    "paper": Study("paper", "rccar_paper", PAPER_STEPS, PAPER_ENVS, SEEDS, MAIN + AUTHORS_RANGE, "paper", PROBES),
+    "paper": Study("paper", "rccar_paper", PAPER_STEPS, PAPER_ENVS, SEEDS, MAIN + AUTHORS_RANGE, "paper", PROBES,
+                   ABLATIONS),
 }
 
 
@@ -132,9 +157,11 @@ def plan(study: Study) -> list[Run]:
     cost = [Run(f"TARC-{COST_HOLD}_c{c:g}_s0", f"TARC-{COST_HOLD} c={c:g}", "cost", 0,
                 dict(variant="tarc", max_hold=COST_HOLD, cost=c, seed=0)) for c in COSTS]
     probe = [Run(f"{name}_s0", method, "probe", 0, {**kw, "seed": 0}) for name, method, kw in study.probes]
+    ablation = [Run(f"{a.name}_s{s}", a.method, "ablation", s, {**a.cfg, "seed": s}) for s in SEEDS
+                for a in study.ablations]
     first = (1 if study.name == "paper" else 3) * len(study.methods)
     seed0 = [r for r in budget if r.seed == 0]
-    return main[:first] + seed0 + cost + probe + main[first:] + [r for r in budget if r.seed != 0]
+    return main[:first] + seed0 + cost + probe + main[first:] + [r for r in budget if r.seed != 0] + ablation
 
 
 def _done(run: Run, steps: int, study: Study) -> bool:
@@ -288,7 +315,7 @@ def aggregate(args) -> dict[str, Any]:
     iterations = {m: float(np.mean([len(r["train"]["curve"]) for r in main if r["method"] == m]))
                   for m, _ in study.methods if any(r["method"] == m for r in main)}
     summary = {"eval_sets": sets, "budget_study": budget_rows, "cost_sweep": cost_rows, "probes": probe_rows,
-               "ppo_iterations": iterations,
+               "ablations": _ablations(recs, study), "ppo_iterations": iterations,
                "budget_note": budget_note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
                "paper": {"steps": PAPER_STEPS, "envs": PAPER_ENVS, "settled_hz": PAPER_FREQ,
                          "throttle_travel_reduction_hw": PAPER_TRAVEL_REDUCTION}}
@@ -298,6 +325,45 @@ def aggregate(args) -> dict[str, Any]:
     _print(summary)
     _write_note(summary, study)
     return summary
+
+
+def _ablations(recs: list[dict[str, Any]], study: Study) -> list[dict[str, Any]]:
+    """Each ablation with its TARC-i and fixed rate, on both evaluation sets: per-method unpenalised reward and
+    control rate over seeds, and the ablation against each of the two (difference, CI, permutation p, TOST)."""
+    out = []
+    for a in study.ablations:
+        if not any(r["method"] == a.method for r in recs):
+            continue
+        sets = {}
+        for key in EVAL_SETS:
+            runs = {m: [r[key] for r in recs if r["method"] == m and r["group"] in ("main", "ablation") and key in r]
+                    for m in (a.method, a.free, a.fixed)}
+            reward = {m: [e["unpenalized_reward"] for e in v] for m, v in runs.items()}
+            sets[key] = {"table": {m: {"unpenalized_reward": seed_summary(reward[m]) if reward[m] else None,
+                                       "control_frequency_hz": seed_summary([e["control_frequency_hz"] for e in v])
+                                       if v else None} for m, v in runs.items()},
+                         "comparisons": {f"{a.method} vs {b}": compare(reward[a.method], reward[b])
+                                         for b in (a.fixed, a.free)}}
+        out.append({"method": a.method, "free": a.free, "fixed": a.fixed, "config": a.cfg, "sets": sets})
+    return out
+
+
+def _ablation_reading(a: dict[str, Any], key: str) -> str:
+    """What the ablation says on one evaluation set, from its two permutation tests (p < 0.05)."""
+    c = a["sets"][key]["comparisons"]
+    vs_fixed, vs_free = c[f"{a['method']} vs {a['fixed']}"], c[f"{a['method']} vs {a['free']}"]
+    if "permutation_p" not in vs_fixed or "permutation_p" not in vs_free:
+        return "each of the three needs >= 2 seeds for a test"
+    like_fixed, like_free = vs_fixed["permutation_p"] >= 0.05, vs_free["permutation_p"] >= 0.05
+    if like_fixed and not like_free:
+        return (f"it scores like {a['fixed']} and differs from {a['free']}: choosing the hold (its exploration and "
+                "entropy) is what costs the reward")
+    if like_free and not like_fixed:
+        return (f"it scores like {a['free']} and differs from {a['fixed']}: the rest of the formulation (time "
+                "feature, query cost) costs the reward, not choosing the hold")
+    if not like_fixed and not like_free:
+        return f"it differs from both {a['fixed']} and {a['free']}: both parts matter"
+    return f"it differs from neither {a['fixed']} nor {a['free']} at these seeds: undecided"
 
 
 def _claims(st: dict[str, Any]) -> list[str]:
@@ -441,6 +507,27 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
                 f"{fmt(r['unpenalized_reward_train_starts'], 1)} |" for r in s["probes"]]
         out += ["", "With c = 0 the query ratio is what the task reward alone chooses; a budget K above it cannot bind "
                 "(eq. 1 is an inequality), a budget below it must be tracked by dual ascent.", ""]
+    for a in s.get("ablations", []):
+        out += [f"## Ablation: {a['method']} (hold pinned at {a['config']['max_hold']}), against {a['free']} and "
+                f"{a['fixed']}", "",
+                f"{a['method']} keeps {a['free']}'s time feature, query cost and per-decision returns and holds every "
+                f"decision for {a['config']['max_hold']} steps (`--pin-hold`, no duration head).", "",
+                "| evaluation set | method | seeds | unpenalised | control freq (Hz) |", "|---|---|---|---|---|"]
+        for key, st in a["sets"].items():
+            for m, r in st["table"].items():
+                u, f = r["unpenalized_reward"], r["control_frequency_hz"]
+                out.append(f"| {SET_NAMES[key]} | {m} | {len(u['seeds']) if u else 0} | "
+                           + (f"{fmt(u['mean'])} [{fmt(u['ci'][0])}, {fmt(u['ci'][1])}] | {fmt(f['mean'])} |" if u else
+                              "- | - |"))
+        out.append("")
+        for key, st in a["sets"].items():
+            tests = []
+            for name, c in st["comparisons"].items():
+                tests.append(f"{name} {c['delta']:+.2f} [{c['delta_ci'][0]:+.2f}, {c['delta_ci'][1]:+.2f}], "
+                             f"permutation p = {c['permutation_p']:.3f}, TOST p = {c['tost_p']:.3f}"
+                             if "delta" in c else f"{name}: too few seeds")
+            out.append(f"- **{SET_NAMES[key]}**: {'; '.join(tests)}. Reading: {_ablation_reading(a, key)}.")
+        out.append("")
     out += [f"Learning curves: `{study.out('learning_curves.png').name}`; one evaluation episode per method (seed 0): "
             f"`{study.runs.name}/<method>_s0.png`.", ""]
     it = s.get("ppo_iterations", {})
@@ -528,7 +615,7 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--envs", type=int, default=None, help="parallel cars per run (default: the study's; paper: 2048)")
     r.add_argument("--work", default=DEFAULT_WORK, help="checkpoints / TensorBoard (not committed)")
     r.add_argument("--eval-episodes", type=int, default=100)
-    r.add_argument("--only", default=None, help="comma list of groups (main,budget,cost,probe) "
+    r.add_argument("--only", default=None, help="comma list of groups (main,budget,cost,probe,ablation) "
                    "and/or run names (started in the order given, e.g. PPO-30Hz_s1,TARC-4_s1)")
     r.add_argument("--no-plot", action="store_true")
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")

@@ -72,6 +72,13 @@ def test_env_of_each_variant():
     ppo20.reset(seed=0)
     holds = [int(ppo20.step(torch.zeros(2, 12))[4]["steps"][0]) for _ in range(6)]
     assert holds == [3, 2, 3, 2, 3, 2]
+    # TARC-5 with its hold pinned: TARC's time feature and query cost, every decision 5 steps, no duration head
+    pinned_cfg = Go1TrainConfig(num_envs=2, max_hold=5, pin_hold=True)
+    pinned = make_env(pinned_cfg, gamma=0.97, pushes=False)
+    assert pinned_cfg.label == "TARC-5 (hold pinned)" and make_ppo_config(pinned_cfg).cost == 0.005
+    assert pinned.time_feature and (pinned.obs_dim, pinned.num_durations, pinned.fixed_hold) == (49, 1, 5)
+    pinned.reset(seed=0)
+    assert pinned.step(torch.zeros(2, 12))[4]["steps"].tolist() == [5, 5]
     # evaluation options reach the env
     ev = make_env(Go1TrainConfig(num_envs=2), gamma=0.97, num_envs=3, seed=7, pushes=False, record=True)
     assert ev.num_envs == 3 and ev.env.seed == 7 and not ev.env.config.pushes and ev.env.config.record
@@ -136,6 +143,7 @@ def test_resume_is_exact_and_the_learner_device_option_is_neutral(tmp_path):
     (["--max-hold", "0"], "max-hold must be an integer >= 1, got 0"),
     (["--budget", "1.5"], "budget K must be in (0, 1], got 1.5"),
     (["--variant", "fixed", "--budget", "0.5"], "--budget applies to --variant tarc only"),
+    (["--variant", "fixed", "--pin-hold"], "--pin-hold applies to --variant tarc only"),
     (["--envs", "0"], "envs must be an integer >= 1, got 0"),
     (["--physics-threads", "0"], "physics-threads must be an integer >= 1, got 0"),
     (["--device", "gpu0"], "device must be a torch device such as cpu, cuda or cuda:1, got 'gpu0'"),

@@ -23,6 +23,8 @@ from robots.cli import main
         (["--lambda0", "0.2"], "--lambda0 applies with --budget only"),
         (["--budget", "0.5", "--lambda0", "-1"], "lambda0"),
         (["--budget", "0.5", "--dual-lr", "0"], "dual-lr must be a finite number > 0, got 0"),
+        (["--variant", "fixed", "--pin-hold"], "--pin-hold applies to --variant tarc only"),
+        (["--pin-hold", "--budget", "0.5"], "--pin-hold fixes the query ratio, so --budget cannot apply"),
     ],
 )
 def test_bad_train_input_is_one_line(argv, needle, tmp_path, capsys):

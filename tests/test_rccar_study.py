@@ -17,7 +17,8 @@ COMMITTED = Path(study_mod.__file__).resolve().parent / "results"
 def test_paper_plan_runs_seed_zero_of_every_part_first():
     runs = plan(STUDIES["paper"])
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 7  # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes
+    # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the pinned-hold ablation x 5 seeds
+    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 7 + 5
     first = runs[:19]
     assert {r.seed for r in first} == {0} and {r.group for r in first} == {"main", "budget", "cost", "probe"}
     probes = {r.name: r.cfg for r in runs if r.group == "probe"}
@@ -30,6 +31,9 @@ def test_paper_plan_runs_seed_zero_of_every_part_first():
     assert {"TARC-3_s0", "TARC-9_s0"} <= set(names)
     assert {r.cfg["max_hold"] for r in runs if r.method in ("TARC-3", "TARC-9")} == {3, 9}
     assert STUDIES["paper"].steps == 75_000_000 and STUDIES["paper"].envs == 2048
+    ablation = [r for r in runs if r.group == "ablation"]
+    assert runs[-5:] == ablation and [r.seed for r in ablation] == [0, 1, 2, 3, 4]
+    assert ablation[0].cfg == dict(variant="tarc", max_hold=4, pin_hold=True, seed=0)
     cpu = [r.name for r in plan(STUDIES["cpu"])]
     assert "TARC-3_s0" not in cpu and len(cpu) == 6 * 5 + 4 + 4
 
@@ -70,3 +74,50 @@ def test_status_lists_the_chosen_runs_against_the_committed_records(tmp_path, ca
     out = capsys.readouterr().out.splitlines()
     assert out[0].split() == ["TARC-4_s0", "main", "done"] and out[1].split() == ["PPO-30Hz_s4", "main", "not", "started"]
     assert out[-1] == "1 done, 1 not started"
+
+
+def _record(method: str, group: str, seed: int, train_starts: float, eval_starts: float, hz: float) -> dict:
+    ev = lambda u: {"unpenalized_reward": u, "control_frequency_hz": hz}  # noqa: E731
+    return {"name": f"{method}_s{seed}", "method": method, "group": group, "seed": seed,
+            "eval": ev(eval_starts), "eval_train_starts": ev(train_starts)}
+
+
+@pytest.mark.parametrize("pinned, reading", [
+    ((139.5, 140.2, 141.1, 138.8), "scores like PPO-7.5Hz and differs from TARC-4: choosing the hold"),
+    ((121.5, 122.6, 120.3, 123.1), "scores like TARC-4 and differs from PPO-7.5Hz: the rest of the formulation"),
+    ((130.5, 131.0, 130.1, 131.4), "differs from both PPO-7.5Hz and TARC-4"),
+])
+def test_pinned_hold_ablation_is_read_against_the_free_tarc_and_the_fixed_rate(pinned, reading):
+    recs = ([_record("TARC-4", "main", s, v, 85.0, 7.5) for s, v in enumerate((120.0, 121.0, 122.0, 123.0))]
+            + [_record("PPO-7.5Hz", "main", s, v, 85.0, 7.5) for s, v in enumerate((139.0, 140.0, 141.0, 142.0))]
+            + [_record("TARC-4 pinned", "ablation", s, v, 85.0, 7.5) for s, v in enumerate(pinned)]
+            + [_record("PPO-30Hz", "main", 0, 150.0, 100.0, 30.0)])
+    (a,) = study_mod._ablations(recs, STUDIES["paper"])
+    st = a["sets"]["eval_train_starts"]
+    assert st["table"]["TARC-4 pinned"]["unpenalized_reward"]["seeds"] == list(pinned)
+    assert set(st["comparisons"]) == {"TARC-4 pinned vs PPO-7.5Hz", "TARC-4 pinned vs TARC-4"}
+    assert reading in study_mod._ablation_reading(a, "eval_train_starts")
+    # on the evaluation starts every run scores the same: no difference from either
+    assert "undecided" in study_mod._ablation_reading(a, "eval")
+    # no ablation records: no section (the committed notes stay as they are)
+    assert study_mod._ablations(recs[:8], STUDIES["paper"]) == []
+
+
+def test_pinned_hold_ablation_gets_its_section_in_the_paper_note(tmp_path, monkeypatch):
+    import json
+
+    shutil.copytree(COMMITTED / "rccar_paper_runs", tmp_path / "rccar_paper_runs")
+    for src in sorted((tmp_path / "rccar_paper_runs").glob("PPO-7.5Hz_s*.json"))[:2]:  # records generated from them
+        rec = json.loads(src.read_text())
+        rec.update(name=f"TARC-4-pinned_s{rec['seed']}", method="TARC-4 pinned", group="ablation")
+        rec["config"].update(variant="tarc", max_hold=4, pin_hold=True)
+        (tmp_path / "rccar_paper_runs" / f"{rec['name']}.json").write_text(json.dumps(rec))
+    monkeypatch.setattr(study_mod, "RESULTS", tmp_path)
+    summary = study_mod.aggregate(argparse.Namespace(study="paper", work=str(tmp_path / "work"), eval_episodes=100))
+    md = (tmp_path / "rccar_paper_study.md").read_text()
+    assert "## Ablation: TARC-4 pinned (hold pinned at 4), against TARC-4 and PPO-7.5Hz" in md
+    (a,) = summary["ablations"]
+    pinned = a["sets"]["eval_train_starts"]["table"]["TARC-4 pinned"]["unpenalized_reward"]["seeds"]
+    assert len(pinned) == 2 and f"| training starts | TARC-4 pinned | 2 | {sum(pinned) / 2:.2f} [" in md
+    line = next(ln for ln in md.splitlines() if ln.startswith("- **training starts**"))
+    assert "TARC-4 pinned vs PPO-7.5Hz +" in line and "TARC-4 pinned vs TARC-4 +" in line and "Reading: it " in line

@@ -9,7 +9,7 @@ import torch
 from robots.cli import main
 from robots.common.run import train
 from robots.rccar import SPEC
-from robots.rccar.config import RCCarTrainConfig
+from robots.rccar.config import RCCarTrainConfig, make_env, make_ppo_config
 
 
 @pytest.mark.slow
@@ -59,3 +59,17 @@ def test_short_training_improves_the_optimised_reward(tmp_path):
     late = sum(c["episode_return_penalized"] for c in curve[-3:]) / 3
     assert late > early + 1.5, (early, late)
     assert curve[-1]["queries_per_1000_steps"] < 0.8 * curve[0]["queries_per_1000_steps"]
+
+
+def test_pinned_hold_keeps_tarcs_formulation_without_the_duration_head():
+    cfg = RCCarTrainConfig(max_hold=4, pin_hold=True, num_envs=3, compile=False)
+    env = make_env(cfg, gamma=0.9)
+    free = make_env(RCCarTrainConfig(max_hold=4, num_envs=3, compile=False), gamma=0.9)
+    fixed = make_env(RCCarTrainConfig(variant="fixed", rate=7.5, num_envs=3, compile=False), gamma=0.9)
+    assert cfg.label == "TARC-4 (hold pinned)" and cfg.record()["fixed_hold"] == 4
+    # the time feature and the query cost of TARC-4, the single duration of PPO-7.5Hz
+    assert env.time_feature and env.obs_dim == free.obs_dim == fixed.obs_dim + 1
+    assert (env.num_durations, free.num_durations, fixed.num_durations) == (1, 4, 1)
+    assert make_ppo_config(cfg).cost == 0.1 and make_ppo_config(RCCarTrainConfig(variant="fixed", rate=7.5)).cost == 0.0
+    env.reset(seed=0)
+    assert env.step(torch.zeros(3, 2))[4]["steps"].tolist() == [4, 4, 4]

@@ -63,8 +63,8 @@ class TrainConfig:
 class PPOVariantConfig(TrainConfig):
     """Base of a PPO robot's run config with the two variants of :data:`VARIANTS`: the shared checks,
     the fixed-rate hold and the paper-style label. The subclass is a dataclass with the fields
-    ``variant``, ``max_hold``, ``cost``, ``budget``, ``lambda0``, ``dual_lr``, ``rate``, ``seed``, ``steps`` and
-    ``num_envs`` and sets ``RATES`` (fixed rate in Hz -> hold in control steps); its ``__post_init__`` calls
+    ``variant``, ``max_hold``, ``pin_hold``, ``cost``, ``budget``, ``lambda0``, ``dual_lr``, ``rate``, ``seed``,
+    ``steps`` and ``num_envs`` and sets ``RATES`` (fixed rate in Hz -> hold in control steps); its ``__post_init__`` calls
     :meth:`check_variant`."""
 
     RATES: ClassVar[dict[float, float]]
@@ -89,6 +89,10 @@ class PPOVariantConfig(TrainConfig):
             raise ValueError("--lambda0 applies with --budget only (it is the initial lambda of dual ascent)")
         if self.variant == "fixed" and self.budget is not None:
             raise ValueError("--budget applies to --variant tarc only (a fixed-rate policy cannot change its rate)")
+        if self.pin_hold and self.variant != "tarc":
+            raise ValueError("--pin-hold applies to --variant tarc only (it pins TARC-i's hold at i)")
+        if self.pin_hold and self.budget is not None:
+            raise ValueError("--pin-hold fixes the query ratio, so --budget cannot apply (use --cost)")
         if int(self.steps) < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps!r}")
         if int(self.num_envs) < 1:
@@ -98,15 +102,24 @@ class PPOVariantConfig(TrainConfig):
 
     @property
     def fixed_hold(self) -> float | None:
-        """Hold of the fixed-rate baseline in control steps (None for TARC)."""
-        return self.RATES[self.rate] if self.variant == "fixed" else None
+        """Hold of every decision in control steps: the fixed-rate baseline's, ``max_hold`` for a TARC-i with
+        its hold pinned, None for TARC (the policy chooses)."""
+        if self.variant == "fixed":
+            return self.RATES[self.rate]
+        return self.max_hold if self.pin_hold else None
+
+    @property
+    def time_feature(self) -> bool:
+        """Whether the observations carry t / T: TARC's (pinned or not), not the fixed-rate baseline's."""
+        return self.variant == "tarc"
 
     @property
     def label(self) -> str:
-        """Paper-style method name: TARC-4, TARC-4 (K=0.6), PPO-10Hz."""
+        """Paper-style method name: TARC-4, TARC-4 (K=0.6), TARC-4 (hold pinned), PPO-10Hz."""
         if self.variant == "fixed":
             return f"PPO-{self.rate:g}Hz"
-        return f"TARC-{self.max_hold}" + (f" (K={self.budget:g})" if self.budget is not None else "")
+        return f"TARC-{self.max_hold}" + (f" (K={self.budget:g})" if self.budget is not None else
+                                          " (hold pinned)" if self.pin_hold else "")
 
     def record(self) -> dict[str, Any]:
         return {**super().record(), "fixed_hold": self.fixed_hold}

@@ -5,7 +5,8 @@ Variants (paper sections 4-5, appendix A):
 * ``tarc``: the time-adaptive policy, hold duration in {1..max_hold} 50 Hz steps (TARC-i, f_min =
   50 / i Hz), the episode time t / T in the actor's and the critic's observation, per-decision
   reward R = sum_j gamma^j r_j - c (eq. 3) with a fixed query cost c (soft constraint, the paper's
-  c = 0.005) or, given a budget K, c tuned by dual ascent (eq. 4);
+  c = 0.005) or, given a budget K, c tuned by dual ascent (eq. 4); ``--pin-hold`` keeps all of it
+  but holds every decision for i steps (no duration head), an ablation of the choice of hold;
 * ``fixed``: PPO at a fixed rate of 50, 20, 12.5, 10 or 5 Hz: each action held for 1, 2.5, 4, 5 or
   10 of the 50 Hz steps (``TimeAdaptiveVecEnv(fixed_hold=...)``), no time feature, no query cost
   (every decision is a query, so a constant c would not change the optimal policy).
@@ -88,6 +89,8 @@ class Go1TrainConfig(PPOVariantConfig):
                            choices=VARIANTS)
     max_hold: int = setting(4, "TARC-i: largest hold i in 50 Hz steps; the paper uses 4, 5, 10 (default: 4)",
                             parse=int_at_least("max-hold", 1))
+    pin_hold: bool = setting(False, "tarc variant: hold every decision for --max-hold steps (an ablation: TARC's "
+                             "time feature, query cost and returns without the choice of hold)")
     cost: float = setting(0.005, "soft constraint: query cost c per decision (default: the paper's 0.005)",
                           parse=nonneg_float("cost"), group="constraint")
     cost_warmup: int = setting(0, "soft constraint: env steps over which c ramps linearly from 0 (ours; default: 0, "
@@ -132,7 +135,7 @@ def make_env(cfg: Go1TrainConfig, gamma: float, num_envs: int | None = None, see
     base = Go1VecEnv(env_cfg, seed=cfg.seed if seed is None else seed)
     fixed = cfg.fixed_hold
     return TimeAdaptiveVecEnv(base, max_hold=math.ceil(fixed or cfg.max_hold), gamma=gamma,
-                              time_feature=fixed is None, fixed_hold=fixed)
+                              time_feature=cfg.time_feature, fixed_hold=fixed)
 
 
 def _minibatches(num_envs: int, most: int = 32) -> int:

@@ -5,6 +5,8 @@ Variants (paper section 4 and appendix C):
 * ``tarc``: the time-adaptive policy, duration in {1..max_hold} (TARC-i, f_min = 30 / i Hz), the
   episode time t / T in the observation, per-decision reward R = sum_j gamma^j r_j - c (eq. 3) with
   a fixed query cost c (soft constraint) or, given a budget K, c tuned by dual ascent (eq. 4);
+  ``--pin-hold`` keeps all of it but holds every decision for i steps (no duration head): the
+  ablation that separates learning the hold from the rest of TARC's formulation;
 * ``fixed``: PPO at a fixed rate of 30, 10 or 7.5 Hz (action repeat 1, 3 or 4), the same network,
   reward and per-step discount, no time feature and no query cost (every decision is a query, so a
   constant c would not change the optimal policy).
@@ -47,6 +49,8 @@ class RCCarTrainConfig(PPOVariantConfig):
                            choices=VARIANTS)
     max_hold: int = setting(4, "TARC-i: largest hold i; the paper uses 4, 5, 10 (default: 4)",
                             parse=int_at_least("max-hold", 1))
+    pin_hold: bool = setting(False, "tarc variant: hold every decision for --max-hold steps (an ablation: TARC's "
+                             "time feature, query cost and returns without the choice of hold)")
     cost: float = setting(0.1, "soft constraint: query cost c per decision (default: 0.1)",
                           parse=nonneg_float("cost"), group="constraint")
     budget: float | None = setting(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "
@@ -77,7 +81,7 @@ def make_env(cfg: RCCarTrainConfig, gamma: float, num_envs: int | None = None, s
                              domain_randomization=domain_randomization)
     base = RCCarVecEnv(env_cfg, seed=cfg.seed if seed is None else seed)
     fixed = cfg.fixed_hold
-    return TimeAdaptiveVecEnv(base, max_hold=fixed or cfg.max_hold, gamma=gamma, time_feature=fixed is None,
+    return TimeAdaptiveVecEnv(base, max_hold=fixed or cfg.max_hold, gamma=gamma, time_feature=cfg.time_feature,
                               fixed_hold=fixed)
 
 
