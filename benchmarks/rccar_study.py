@@ -344,8 +344,37 @@ def _ablations(recs: list[dict[str, Any]], study: Study) -> list[dict[str, Any]]
                                        if v else None} for m, v in runs.items()},
                          "comparisons": {f"{a.method} vs {b}": compare(reward[a.method], reward[b])
                                          for b in (a.fixed, a.free)}}
-        out.append({"method": a.method, "free": a.free, "fixed": a.fixed, "config": a.cfg, "sets": sets})
+        out.append({"method": a.method, "free": a.free, "fixed": a.fixed, "config": a.cfg, "sets": sets,
+                    "free_settles": [_settles(r, a.cfg["max_hold"]) for r in recs
+                                     if r["method"] == a.free and r["group"] == "main"]})
     return out
+
+
+def _settles(rec: dict[str, Any], hold: int) -> dict[str, Any]:
+    """When a run's sampled training holds reach ``hold`` for good: the first PPO iteration from which its
+    training query rate stays within 1 % of 1000 / hold per 1000 env steps (None if it never does)."""
+    curve = rec["train"]["curve"]
+    bound = 1.01 * 1000.0 / hold
+    late = [i for i, c in enumerate(curve) if c["queries_per_1000_steps"] > bound]
+    first = late[-1] + 1 if late else 0
+    at = curve[first] if first < len(curve) else None
+    return {"seed": rec["seed"], "iteration": first + 1 if at else None, "iterations": len(curve),
+            "env_steps": at["env_steps"] if at else None}
+
+
+def _settle_line(a: dict[str, Any]) -> list[str]:
+    """How long the free TARC-i samples holds shorter than its longest in training (from its learning curves)."""
+    st = [x for x in a["free_settles"] if x["iteration"]]
+    if not st:
+        return []
+    hold = a["config"]["max_hold"]
+    its, steps = [x["iteration"] for x in st], [x["env_steps"] / 1e6 for x in st]
+    return [f"In training, {a['free']}'s sampled holds are its longest for good (queries within 1% of "
+            f"{1000 / hold:g} per 1000 env steps) from PPO iteration {min(its)}-{max(its)} of {st[0]['iterations']} "
+            f"({min(steps):.1f}M-{max(steps):.1f}M env steps, {len(st)} seeds) on: from there it acts as "
+            f"{a['method']} does (the same holds, time feature and query cost), so the two differ in those first "
+            "iterations and in the duration head's share of the network and of the loss.",
+            ""]
 
 
 def _ablation_reading(a: dict[str, Any], key: str) -> str:
@@ -512,6 +541,7 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
                 f"{a['fixed']}", "",
                 f"{a['method']} keeps {a['free']}'s time feature, query cost and per-decision returns and holds every "
                 f"decision for {a['config']['max_hold']} steps (`--pin-hold`, no duration head).", "",
+                *_settle_line(a),
                 "| evaluation set | method | seeds | unpenalised | control freq (Hz) |", "|---|---|---|---|---|"]
         for key, st in a["sets"].items():
             for m, r in st["table"].items():

@@ -78,8 +78,11 @@ def test_status_lists_the_chosen_runs_against_the_committed_records(tmp_path, ca
 
 def _record(method: str, group: str, seed: int, train_starts: float, eval_starts: float, hz: float) -> dict:
     ev = lambda u: {"unpenalized_reward": u, "control_frequency_hz": hz}  # noqa: E731
+    # training query rate per iteration: the free TARC-4 of seed s samples shorter holds until iteration 3 + s
+    q = [400.0 if method == "TARC-4" and i < 2 + seed else 250.0 for i in range(10)]
+    curve = [{"env_steps": 1_000_000 * (i + 1), "queries_per_1000_steps": v} for i, v in enumerate(q)]
     return {"name": f"{method}_s{seed}", "method": method, "group": group, "seed": seed,
-            "eval": ev(eval_starts), "eval_train_starts": ev(train_starts)}
+            "eval": ev(eval_starts), "eval_train_starts": ev(train_starts), "train": {"curve": curve}}
 
 
 @pytest.mark.parametrize("pinned, reading", [
@@ -97,6 +100,8 @@ def test_pinned_hold_ablation_is_read_against_the_free_tarc_and_the_fixed_rate(p
     assert st["table"]["TARC-4 pinned"]["unpenalized_reward"]["seeds"] == list(pinned)
     assert set(st["comparisons"]) == {"TARC-4 pinned vs PPO-7.5Hz", "TARC-4 pinned vs TARC-4"}
     assert reading in study_mod._ablation_reading(a, "eval_train_starts")
+    assert [x["iteration"] for x in a["free_settles"]] == [3, 4, 5, 6]
+    assert "from PPO iteration 3-6 of 10 (3.0M-6.0M env steps, 4 seeds) on" in study_mod._settle_line(a)[0]
     # on the evaluation starts every run scores the same: no difference from either
     assert "undecided" in study_mod._ablation_reading(a, "eval")
     # no ablation records: no section (the committed notes stay as they are)
