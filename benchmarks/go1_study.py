@@ -318,14 +318,17 @@ def aggregate(args) -> dict[str, Any]:
     plot_learning_curves(curves, (("episode_return", "training episode return (unpenalised, pushes and DR on)"),
                                   ("queries_per_1000_steps", "queries per 1000 env steps")),
                          "Go1 joystick: learning curves (mean, band = min-max over seeds)", RESULTS / "go1_learning_curves.png")
-    if long:  # a run continued by a recorded longer one is the start of that one's curve: drawn once
+    if long:  # a run continued by a recorded longer one is the start of that one's curve: drawn once per seed
         names = {r["name"] for r in longer}
         continued = {run.continues for run in plan() if run.continues and run.name in names}
-        plot_learning_curves({f"{r['method']} seed {r['seed']}": [r["train"]["curve"]] for r in longer
-                              if r["name"] not in continued},
-                             (("episode_return", "training episode return (unpenalised, pushes and DR on)"),
-                              ("queries_per_1000_steps", "queries per 1000 env steps")),
-                             f"Go1 joystick: longer runs ({LONG_STEPS / 1e6:g}M env steps and more)", RESULTS / "go1_long_curves.png")
+        families: dict[str, list] = {}
+        for r in longer:
+            if r["name"] not in continued:
+                families.setdefault(r["method"].split(", ")[0], []).append(r["train"]["curve"])
+        plot_learning_curves(families, (("episode_return", "training episode return (unpenalised, pushes and DR on)"),
+                                        ("queries_per_1000_steps", "queries per 1000 env steps")),
+                             f"Go1 joystick: longer runs ({LONG_STEPS / 1e6:g}M env steps and more; mean, band = "
+                             "min-max over seeds, to the shortest seed's steps)", RESULTS / "go1_long_curves.png")
     ref = table.get("PPO-50Hz", {}).get("unpenalized_reward")
     plot_budget(budget, (("unpenalized_reward", f"TARC-{BUDGET_HOLD}, scenario mean"),),
                 ("PPO-50Hz (mean, CI)", ref) if ref else None, "Go1: hard query budget by dual ascent (eq. 4)",

@@ -261,7 +261,8 @@ def _pyplot():
 def plot_learning_curves(curves: dict[str, list[list[dict[str, Any]]]], panels: Sequence[tuple[str, str]],
                          title: str, path: Path) -> None:
     """One panel per ``(key, ylabel)`` of the training history against env steps: per method (the keys of
-    ``curves``, each a list of per-seed histories) the mean over seeds on a common grid, band = min-max."""
+    ``curves``, each a list of per-seed histories) the mean over seeds on a common grid up to the shortest
+    seed's steps, band = min-max; a seed that trained more than 5 % longer goes on as a thin line."""
     import numpy as np
 
     plt = _pyplot()
@@ -279,8 +280,14 @@ def plot_learning_curves(curves: dict[str, list[list[dict[str, Any]]]], panels: 
                     ys.append(np.interp(grid, [x["env_steps"] for x in c], [x[key] for x in c]))
             if ys:
                 y = np.array(ys)
-                ax.plot(grid / 1e6, y.mean(0), label=f"{m} ({len(ys)} seeds)")
+                (line,) = ax.plot(grid / 1e6, y.mean(0), label=f"{m} ({len(ys)} seeds)")
                 ax.fill_between(grid / 1e6, y.min(0), y.max(0), alpha=0.15)
+                for curve in runs:
+                    tail = [x for x in curve if x["env_steps"] >= top and x.get(key) is not None
+                            and not math.isnan(x[key])]
+                    if curve[-1]["env_steps"] > 1.05 * top and len(tail) >= 2:
+                        ax.plot([x["env_steps"] / 1e6 for x in tail], [x[key] for x in tail], color=line.get_color(),
+                                lw=0.8, alpha=0.7)
     for ax, (_, ylabel) in zip(axes[0], panels):
         ax.set_ylabel(ylabel)
         ax.set_xlabel("env steps (M)")
