@@ -112,6 +112,8 @@ def test_pinned_hold_ablation_gets_its_section_in_the_paper_note(tmp_path, monke
     import json
 
     shutil.copytree(COMMITTED / "rccar_paper_runs", tmp_path / "rccar_paper_runs")
+    for rec in (tmp_path / "rccar_paper_runs").glob("TARC-4-pinned_s*.json"):  # the measured ones, replaced below
+        rec.unlink()
     for src in sorted((tmp_path / "rccar_paper_runs").glob("PPO-7.5Hz_s*.json"))[:2]:  # records generated from them
         rec = json.loads(src.read_text())
         rec.update(name=f"TARC-4-pinned_s{rec['seed']}", method="TARC-4 pinned", group="ablation")
