@@ -97,9 +97,10 @@ def test_time_per_query_reports_positive_times(tmp_path):
     assert 0 < t["median_us"] <= t["p99_us"] and t["repeats"] == 50
 
 
-@pytest.mark.parametrize("argv,label,max_hold", [([], "TARC-4", 4), (["--variant", "fixed", "--rate", "50"],
-                                                                    "PPO-50Hz", 1)], ids=["tarc4", "ppo50"])
-def test_export_cli_on_a_trained_run(tmp_path, capsys, argv, label, max_hold):
+@pytest.mark.parametrize("argv,label,max_hold,fixed_hold", [
+    ([], "TARC-4", 4, "null"), (["--variant", "fixed", "--rate", "50"], "PPO-50Hz", 1, "1"),
+    (["--pin-hold"], "TARC-4 (hold pinned)", 1, "4")], ids=["tarc4", "ppo50", "tarc4-pinned"])
+def test_export_cli_on_a_trained_run(tmp_path, capsys, argv, label, max_hold, fixed_hold):
     """`tarc go1 train` (one tiny PPO iteration at the paper's network sizes) then `tarc go1 export`:
     the graph matches the run's torch policy on observations from the run's own env."""
     from robots.cli import main
@@ -113,7 +114,7 @@ def test_export_cli_on_a_trained_run(tmp_path, capsys, argv, label, max_hold):
     printed = capsys.readouterr().out
     assert f"{label} -> {out}" in printed and "onnxruntime matches torch" in printed
     meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
-    assert meta["label"] == f'"{label}"' and int(meta["max_hold"]) == max_hold
+    assert meta["label"] == f'"{label}"' and int(meta["max_hold"]) == max_hold and meta["fixed_hold"] == fixed_hold
     policy, ppo_cfg = load_policy(run)
     assert policy.obs_norm.count > 0  # the tiny run fitted its normaliser: the graph must carry it
     cfg = Go1TrainConfig.from_dict(json.loads((run / "go1.json").read_text()))

@@ -9,7 +9,8 @@ runs, with everything between the sensors' observation and the motor command ins
 * the actor MLP; output ``action`` ``[B, 12]`` float32, the Gaussian head's mean clipped to [-1, 1]
   (motor targets ``q* = q_default + 0.5 action``);
 * the hold head; output ``hold`` ``[B]`` int64, the most probable duration in 1..i control steps
-  (a fixed-rate policy has no hold head: the output is constantly 1, one query per action).
+  (a fixed-rate policy, or a TARC-i with its hold pinned, has no hold head: the output is constantly 1,
+  and the metadata's ``fixed_hold`` says how many control steps to hold each action).
 
 The graph is ``ActorCritic.act(obs, deterministic=True)`` traced (TorchScript exporter,
 ``dynamo=False``: it needs no ``onnxscript``), so it computes what the torch policy computes; the
@@ -151,6 +152,7 @@ def run_export(opts: Go1ExportOptions) -> str:
     out = Path(opts.out).expanduser() if opts.out else run / "policy.onnx"
     meta = {"label": cfg.label, "checkpoint": ckpt.name, "obs_dim": policy.obs_dim,
             "time_feature": policy.obs_dim == ACTOR_OBS_DIM + 1, "max_hold": policy.num_durations,
+            "fixed_hold": cfg.fixed_hold,
             "ctrl_dt": CTRL_DT, "action_scale": ACTION_SCALE, "default_pose": DEFAULT_POSE.tolist()}
     export_onnx(policy, out, meta, opset=opts.opset)
     check = check_onnx(out, policy)
