@@ -339,7 +339,7 @@ def _ablations(recs: list[dict[str, Any]], study: Study) -> list[dict[str, Any]]
             runs = {m: [r[key] for r in recs if r["method"] == m and r["group"] in ("main", "ablation") and key in r]
                     for m in (a.method, a.free, a.fixed)}
             reward = {m: [e["unpenalized_reward"] for e in v] for m, v in runs.items()}
-            sets[key] = {"table": {m: {"unpenalized_reward": seed_summary(reward[m]) if reward[m] else None,
+            sets[key] = {"table": {m: {"unpenalized_reward": seed_summary(reward[m]) if v else None,
                                        "control_frequency_hz": seed_summary([e["control_frequency_hz"] for e in v])
                                        if v else None} for m, v in runs.items()},
                          "comparisons": {f"{a.method} vs {b}": compare(reward[a.method], reward[b])

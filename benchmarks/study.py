@@ -282,10 +282,10 @@ def plot_learning_curves(curves: dict[str, list[list[dict[str, Any]]]], panels: 
                 y = np.array(ys)
                 (line,) = ax.plot(grid / 1e6, y.mean(0), label=f"{m} ({len(ys)} seeds)")
                 ax.fill_between(grid / 1e6, y.min(0), y.max(0), alpha=0.15)
-                for curve in runs:
+                for curve in (c for c in runs if c[-1]["env_steps"] > 1.05 * top):
                     tail = [x for x in curve if x["env_steps"] >= top and x.get(key) is not None
                             and not math.isnan(x[key])]
-                    if curve[-1]["env_steps"] > 1.05 * top and len(tail) >= 2:
+                    if len(tail) >= 2:
                         ax.plot([x["env_steps"] / 1e6 for x in tail], [x[key] for x in tail], color=line.get_color(),
                                 lw=0.8, alpha=0.7)
     for ax, (_, ylabel) in zip(axes[0], panels):
