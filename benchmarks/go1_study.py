@@ -5,6 +5,7 @@
     python -m benchmarks.go1_study run --steps 20000000 # extend every finished run (from its checkpoint)
     python -m benchmarks.go1_study run --only long      # PPO-50Hz, PPO-20Hz (seeds 0-2) and TARC-4 (seed 1) at 10M steps
     python -m benchmarks.go1_study run --only TARC-4_c0.005_w5M_10M_s1,TARC-4_c0.005_w5M_20M_s1  # a warm-up chain
+    python -m benchmarks.go1_study run --only TARC-4_K0.3_s0_10M  # a hard budget at 10M env steps
     python -m benchmarks.go1_study push-test --only NAME  # add the push-recovery test to a finished run's record
     python -m benchmarks.go1_study status               # which runs are done, under way (env steps, return) or not started
 
@@ -20,7 +21,8 @@ The plan, started in this order (so a study cut short still has every part):
    disk (a copy: the main run's folder is left as it is; otherwise from scratch, the same seed), to see
    whether TARC-4 leaves the collapse and how far each gets when the budget grows; reported apart;
 5. seeds 1 and 2 of the warm-up chain (:func:`warm_chain`: TARC-4 with c ramped in over 5M env steps, trained
-   to 10M, 20M, 30M and 40M, seed 0 being a probe), so the longer runs compare over seeds at each budget.
+   to 10M, 20M, 30M and 40M, seed 0 being a probe), so the longer runs compare over seeds at each budget;
+6. the tight budgets K = 0.3 and 0.4 trained on to :data:`LONG_STEPS` (:data:`BUDGETS_LONG`).
 
 Each run trains with ``tarc go1 train``'s code (Playground's Go1 PPO settings, domain randomisation and
 pushes on), then is scored on the three fixed 20-s scenarios of ``robots.go1.scenarios`` (the same
@@ -53,9 +55,9 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves,
-                              print_progress, recorded_steps, run_plan, seed_summary, select_runs,
-                              write_json)
+from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_budget_traces,
+                              plot_learning_curves, print_progress, recorded_steps, run_plan, seed_summary,
+                              select_runs, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "go1_runs"
@@ -70,6 +72,10 @@ MAIN = (("PPO-50Hz", dict(variant="fixed", rate=50.0)), ("PPO-20Hz", dict(varian
 BUDGETS = (0.3, 0.4, 0.6, 0.7)
 BUDGET_HOLD = 4
 LONG_STEPS = 10_000_000
+BUDGETS_LONG = (0.3, 0.4)
+"""Budgets also trained to :data:`LONG_STEPS` (seed 0, from their study-budget run's checkpoint where it is
+on disk, else from the start): at the study's budget the free TARC-4 drifts to ~0.34 while it still falls,
+so only these two can bind, and whether dual ascent tracks them once the robot walks needs the longer run."""
 LONG = (("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1), ("PPO-20Hz", 0), ("PPO-20Hz", 2), ("PPO-50Hz", 0),
         ("PPO-50Hz", 2))
 PROBES = (("TARC-4_c0", "TARC-4 c=0", dict(variant="tarc", max_hold=4, cost=0.0)),
@@ -118,7 +124,10 @@ def plan() -> list[Run]:
     kw = dict(MAIN)
     long = [Run(f"{m}_s{s}_{LONG_STEPS // 1_000_000}M", m, "long", s, {**kw[m], "seed": s}, LONG_STEPS, f"{m}_s{s}")
             for m, s in LONG]
-    return main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long + [r for s in WARM_SEEDS for r in warm_chain(s)]
+    budget_long = [Run(f"{b.name}_{LONG_STEPS // 1_000_000}M", b.method, "budget", 0, b.cfg, LONG_STEPS, b.name)
+                   for b in budget if b.cfg["budget"] in BUDGETS_LONG]
+    return (main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long + [r for s in WARM_SEEDS for r in warm_chain(s)]
+            + budget_long)
 
 
 def warm_chain(seed: int) -> list[Run]:
@@ -261,13 +270,17 @@ def aggregate(args) -> dict[str, Any]:
     comparisons = {f"TARC-4 vs {b}": {k: compare(per["TARC-4"][k], per[b][k]) for k in ("unpenalized_reward",
                                                                                        "penalized_reward")}
                    for b in ("PPO-50Hz", "PPO-20Hz") if "TARC-4" in per and b in per}
-    budget = budget_table([{"K": r["config"]["budget"], "train_ratio": float(np.mean([c["query_ratio"] for c in
-                                                                                     r["train"]["curve"][-5:]])),
-                            "eval_ratio": r["summary"]["discounted_query_ratio"],
-                            "final_lambda": r["train"]["curve"][-1]["cost"],
-                            "unpenalized_reward": r["summary"]["unpenalized_reward"],
-                            "queries_per_1000_steps": r["summary"]["queries_per_1000_steps"]}
-                           for r in recs if r["group"] == "budget"])
+    budgeted = [r for r in recs if r["group"] == "budget"]
+    rows = budget_table([{"K": r["config"]["budget"], "steps": r["config"]["steps"],
+                          "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
+                          "eval_ratio": r["summary"]["discounted_query_ratio"],
+                          "final_lambda": r["train"]["curve"][-1]["cost"],
+                          "unpenalized_reward": r["summary"]["unpenalized_reward"],
+                          "queries_per_1000_steps": r["summary"]["queries_per_1000_steps"],
+                          "fall_fraction": r["summary"]["fall_fraction"]} for r in budgeted])
+    shortest = min((r["steps"] for r in rows), default=None)
+    budget = [r for r in rows if r["steps"] == shortest]
+    budget_long = [r for r in rows if r["steps"] != shortest]
     steps = sorted({r["config"]["steps"] for r in recs})
     envs = sorted({r["config"]["num_envs"] for r in recs})
     wall = [r["train"]["wall_time_s"] for r in recs]
@@ -310,7 +323,7 @@ def aggregate(args) -> dict[str, Any]:
     summary = {"methods": methods, "table": table, "by_scenario": by_scenario, "comparisons": comparisons,
                "probes": probes, "probe_reference": reference, "long": long, "long_by_budget": at_budget,
                "long_comparisons": long_comparisons, "push_tests": pushed,
-               "push_figure": figure1["name"] if figure1 else None, "budget_study": budget,
+               "push_figure": figure1["name"] if figure1 else None, "budget_study": budget, "budget_long": budget_long,
                "budget_note": note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
                "paper": {"steps": PAPER_STEPS, "envs": PAPER_ENVS, **PAPER}}
     write_json(RESULTS / "go1_summary.json", summary)
@@ -333,6 +346,11 @@ def aggregate(args) -> dict[str, Any]:
     plot_budget(budget, (("unpenalized_reward", f"TARC-{BUDGET_HOLD}, scenario mean"),),
                 ("PPO-50Hz (mean, CI)", ref) if ref else None, "Go1: hard query budget by dual ascent (eq. 4)",
                 RESULTS / "go1_budget.png")
+    plot_budget_traces({f"K={r['config']['budget']:g}, {r['config']['steps'] / 1e6:g}M":
+                        (r["config"]["budget"], r["train"]["curve"])
+                        for r in sorted(budgeted, key=lambda r: (r["config"]["steps"], r["config"]["budget"]))},
+                       "Go1 TARC-4: realised query ratio and lambda during training (eq. 4)",
+                       RESULTS / "go1_budget_traces.png")
     if figure1:
         from robots.go1.eval import plot_push_test
 
@@ -418,6 +436,17 @@ def _write_note(s: dict[str, Any]) -> None:
         free = next((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
         if free:
             out += ["", binding_line(s["budget_study"], free["train_ratio"], f"TARC-{BUDGET_HOLD}")]
+    if s.get("budget_long"):
+        out += ["", "### Trained on (seed 0)", "",
+                "| K | env steps | realised ratio (training, last 5 iterations) | error | realised ratio (scenarios) | "
+                "final lambda | unpenalised | queries / 1000 steps | falls |", "|---|---|---|---|---|---|---|---|---|"]
+        out += [f"| {r['K']:g} | {r['steps']:,} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
+                f"({'within' if r['within_5pct'] else 'outside'} 5%) | {r['eval_ratio']:.3f} | {r['final_lambda']:.4f} | "
+                f"{r['unpenalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} | {100 * r['fall_fraction']:.0f}% |"
+                for r in s["budget_long"]]
+        out += ["", "A final lambda above 0 means the budget bound at the end (the policy would query more if free); "
+                "at lambda = 0 the realised ratio is the free policy's. Ratio and lambda along training: "
+                "`go1_budget_traces.png`."]
     if s.get("probes"):
         out += ["", "## Targeted runs", "",
                 "| run | seed | c | env steps | final training return | unpenalised (scenarios) | queries / 1000 steps | falls |",

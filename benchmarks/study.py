@@ -23,7 +23,8 @@ from typing import Any, Callable, Sequence
 
 __all__ = ["run_plan", "select_runs", "recorded_steps", "progress", "progress_lines", "print_progress",
            "write_json", "merge_json",
-           "dispatch", "ci", "compare", "seed_summary", "fmt", "budget_table", "plot_learning_curves", "plot_budget"]
+           "dispatch", "ci", "compare", "seed_summary", "fmt", "budget_table", "plot_learning_curves", "plot_budget",
+           "plot_budget_traces"]
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -213,16 +214,17 @@ def fmt(x: float | None, d: int = 2) -> str:
 
 
 def budget_table(per_run: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per budget K from per-run rows (``K``, ``train_ratio`` and any numbers): the mean over the
-    seeds, the realised training ratio's relative error and whether it is within the paper's 5 %."""
+    """One row per budget K (and per training length ``steps`` where the rows carry one) from per-run rows
+    (``K``, ``train_ratio`` and any numbers): the mean over the seeds, the realised training ratio's
+    relative error and whether it is within the paper's 5 %."""
     import numpy as np
 
     rows = []
-    for k in sorted({row["K"] for row in per_run}):
-        runs = [row for row in per_run if row["K"] == k]
+    for k, n in sorted({(row["K"], row.get("steps", 0)) for row in per_run}):
+        runs = [row for row in per_run if row["K"] == k and row.get("steps", 0) == n]
         mean = {key: (float(np.mean([row[key] for row in runs])) if all(row[key] is not None for row in runs) else None)
-                for key in runs[0] if key != "K"}
-        row = {"K": k, **mean, "seeds": len(runs)}
+                for key in runs[0] if key not in ("K", "steps")}
+        row = {"K": k, **({"steps": n} if "steps" in runs[0] else {}), **mean, "seeds": len(runs)}
         row["train_rel_error"] = abs(row["train_ratio"] - k) / k
         row["within_5pct"] = row["train_rel_error"] <= 0.05
         rows.append(row)
@@ -293,6 +295,32 @@ def plot_learning_curves(curves: dict[str, list[list[dict[str, Any]]]], panels: 
         ax.set_xlabel("env steps (M)")
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_budget_traces(curves: dict[str, tuple[float, list[dict[str, Any]]]], title: str, path: Path) -> None:
+    """Per hard-budget run (``label -> (K, training history)``), the realised discounted query ratio against env
+    steps with its budget K as a dashed line of the same colour (its +-5 % band shaded), and lambda (the
+    history's ``cost``, eq. 4) against env steps: whether dual ascent settles on K, and when."""
+    if not curves:
+        return
+    plt = _pyplot()
+    fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4))
+    for i, (label, (k, curve)) in enumerate(curves.items()):
+        color, x = f"C{i}", [c["env_steps"] for c in curve]
+        a0.plot(x, [c["query_ratio"] for c in curve], color=color, label=label)
+        a0.axhline(k, color=color, ls="--", lw=1)
+        a0.axhspan(0.95 * k, 1.05 * k, color=color, alpha=0.08)
+        a1.plot(x, [c["cost"] for c in curve], color=color, label=label)
+    a0.set_xlabel("env steps")
+    a0.set_ylabel("discounted query ratio (dashed: K, band +-5%)")
+    a0.legend(fontsize=8)
+    a1.set_xlabel("env steps")
+    a1.set_ylabel("lambda (query cost)")
+    a1.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

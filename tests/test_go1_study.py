@@ -12,7 +12,7 @@ from benchmarks.study import select_runs
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4 + 2
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
@@ -27,20 +27,26 @@ def test_plan_starts_with_seed_zero_of_every_part():
     long = [r for r in runs if r.group == "long"]
     pairs = [("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1), ("PPO-20Hz", 0), ("PPO-20Hz", 2), ("PPO-50Hz", 0),
              ("PPO-50Hz", 2)]
-    assert runs[-len(pairs) - 8:-8] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
+    assert runs[-len(pairs) - 10:-10] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
     assert [(r.continues, r.steps) for r in long] == [(f"{m}_s{s}", 10_000_000) for m, s in pairs]
     assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"]
-    # besides them only the warm-up chains have their own budget, each run continuing the one before of its seed;
-    # seed 0's is a probe before seeds 1-2 of the main runs, seeds 1 and 2 repeat it after everything else
+    # besides them the warm-up chains have their own budget, each run continuing the one before of its seed;
+    # seed 0's is a probe before seeds 1-2 of the main runs, seeds 1 and 2 repeat it after the longer runs; the two
+    # tight budgets trained on to 10M (their study-budget run's settings, from its checkpoint) come last
     by_name = {r.name: r for r in runs}
     chains = {s: [f"TARC-4_c0.005_w5M_{n}M_s{s}" for n in (10, 20, 30, 40)] for s in (0, 1, 2)}
-    assert {r.name for r in runs if r.steps} == {r.name for r in long} | {w for c in chains.values() for w in c}
+    tight = [by_name[f"TARC-4_K{k}_s0_10M"] for k in ("0.3", "0.4")]
+    assert runs[-2:] == tight and [(r.group, r.steps, r.continues) for r in tight] == [
+        ("budget", 10_000_000, "TARC-4_K0.3_s0"), ("budget", 10_000_000, "TARC-4_K0.4_s0")]
+    assert [r.cfg for r in tight] == [cfg["TARC-4_K0.3_s0"], cfg["TARC-4_K0.4_s0"]]
+    assert {r.name for r in runs if r.steps} == ({r.name for r in long} | {w for c in chains.values() for w in c}
+                                                 | {r.name for r in tight})
     for s, warm in chains.items():
         assert [(by_name[w].steps, by_name[w].continues) for w in warm] == [(10_000_000, None), (20_000_000, warm[0]),
                                                                             (30_000_000, warm[1]), (40_000_000, warm[2])]
         assert all(cfg[w] == dict(variant="tarc", max_hold=4, cost=0.005, cost_warmup=5_000_000, seed=s) for w in warm)
         assert names.index(warm[0]) < names.index(warm[1]) < names.index(warm[2]) < names.index(warm[3])
-    assert names.index(chains[0][-1]) < names.index("PPO-50Hz_s1") and names[-8:] == chains[1] + chains[2]
+    assert names.index(chains[0][-1]) < names.index("PPO-50Hz_s1") and names[-10:-2] == chains[1] + chains[2]
 
 
 def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
@@ -124,6 +130,33 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     # the push test of the longest TARC run that stays up is the study's figure 1
     assert s["push_figure"] == "TARC-4_s1_10M" and (tmp_path / "go1_push_recovery.png").stat().st_size > 0
     assert "| TARC-4 (TARC-4_s1_10M) | 6,000 | 12.5 | 50.0 | 12.5 | 475 | no |" in md
+
+
+def test_a_budget_trained_on_is_its_own_row_and_the_traces_are_plotted(tmp_path, monkeypatch):
+    monkeypatch.setattr(study, "RESULTS", tmp_path)
+    monkeypatch.setattr(study, "RUNS", tmp_path / "go1_runs")
+    (tmp_path / "go1_runs").mkdir()
+    recs = [_record("PPO-50Hz_s0", "PPO-50Hz", "main", 0, 20.0, 1000),
+            _record("TARC-4_K0.3_s0", "TARC-4 K=0.3", "budget", 0, 1.0, 280, budget=0.3, ratio=0.28),
+            _record("TARC-4_K0.4_s0", "TARC-4 K=0.4", "budget", 0, 2.0, 340, budget=0.4, ratio=0.34),
+            _record("TARC-4_K0.3_s0_10M", "TARC-4 K=0.3", "budget", 0, 15.0, 300, budget=0.3, ratio=0.305)]
+    recs[-1]["config"]["steps"] = 10_000_000
+    recs[-1]["train"]["curve"][-1]["cost"] = 0.002
+    for sc in recs[-1]["eval"]["scenarios"].values():
+        sc["fall_fraction"] = 0.25
+    recs[-1]["summary"] = {k: study.scenario_mean(recs[-1]["eval"], k) for k in study.METRICS}
+    for r in recs:
+        (tmp_path / "go1_runs" / f"{r['name']}.json").write_text(json.dumps(r))
+    s = study.aggregate(argparse.Namespace())
+    # the same K at two lengths is two rows, not two seeds of one; the study's table keeps the shortest
+    assert [(r["K"], r["steps"], r["seeds"]) for r in s["budget_study"]] == [(0.3, 6000, 1), (0.4, 6000, 1)]
+    (row,) = s["budget_long"]
+    assert (row["K"], row["steps"], row["seeds"], row["within_5pct"]) == (0.3, 10_000_000, 1, True)
+    assert abs(row["train_ratio"] - 0.305) < 1e-12 and abs(row["fall_fraction"] - 0.25) < 1e-12
+    md = (tmp_path / "go1_study.md").read_text()
+    assert "| 0.3 | 0.280 | 6.7% (outside 5%) |" in md
+    assert "| 0.3 | 10,000,000 | 0.305 | 1.7% (within 5%) | 0.305 | 0.0020 | 16.00 | 300 | 25% |" in md
+    assert (tmp_path / "go1_budget_traces.png").stat().st_size > 0
 
 
 def test_longer_runs_are_compared_over_seeds_at_each_budget(tmp_path, monkeypatch):
