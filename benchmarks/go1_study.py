@@ -257,6 +257,9 @@ def run_all(args) -> None:
 # --- aggregation --------------------------------------------------------------------------------------
 
 def aggregate(args) -> dict[str, Any]:
+    from robots.go1.config import Go1TrainConfig, make_ppo_config
+    from tarc_core.smdp import lowest_query_ratio
+
     recs = [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
     if not recs:
         raise SystemExit(f"go1_study: no run results in {RUNS}; run `python -m benchmarks.go1_study run` first")
@@ -279,6 +282,9 @@ def aggregate(args) -> dict[str, Any]:
                           "queries_per_1000_steps": r["summary"]["queries_per_1000_steps"],
                           "fall_fraction": r["summary"]["fall_fraction"]} for r in budgeted])
     shortest = min((r["steps"] for r in rows), default=None)
+    gamma = make_ppo_config(Go1TrainConfig()).gamma
+    floor = {"gamma": gamma, "ours": lowest_query_ratio(BUDGET_HOLD, gamma),
+             "authors": lowest_query_ratio(BUDGET_HOLD - 1, gamma)}
     budget = [r for r in rows if r["steps"] == shortest]
     budget_long = [r for r in rows if r["steps"] != shortest]
     steps = sorted({r["config"]["steps"] for r in recs})
@@ -324,6 +330,7 @@ def aggregate(args) -> dict[str, Any]:
                "probes": probes, "probe_reference": reference, "long": long, "long_by_budget": at_budget,
                "long_comparisons": long_comparisons, "push_tests": pushed,
                "push_figure": figure1["name"] if figure1 else None, "budget_study": budget, "budget_long": budget_long,
+               "budget_floor": floor,
                "budget_note": note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
                "paper": {"steps": PAPER_STEPS, "envs": PAPER_ENVS, **PAPER}}
     write_json(RESULTS / "go1_summary.json", summary)
@@ -436,6 +443,13 @@ def _write_note(s: dict[str, Any]) -> None:
         free = next((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
         if free:
             out += ["", binding_line(s["budget_study"], free["train_ratio"], f"TARC-{BUDGET_HOLD}")]
+        f, low = s["budget_floor"], min(BUDGETS)
+        out += [f"- **Which budgets TARC-{BUDGET_HOLD} can meet.** Every decision held {BUDGET_HOLD} steps gives the "
+                f"lowest discounted ratio, (1 - gamma) / (1 - gamma^{BUDGET_HOLD}) = {f['ours']:.3f} at gamma = "
+                f"{f['gamma']:g}. The authors' TARC-{BUDGET_HOLD} holds at most {BUDGET_HOLD - 1} steps, so its floor is "
+                f"{f['authors']:.3f}: " + (f"K = {low:g} lies below it, so the paper's sweep cannot have met that budget "
+                f"with their TARC-{BUDGET_HOLD} (the paper does not say which TARC-i its sweep trains)."
+                if low < f["authors"] else f"every K of the sweep lies above it.")]
     if s.get("budget_long"):
         out += ["", "### Trained on (seed 0)", "",
                 "| K | env steps | realised ratio (training, last 5 iterations) | error | realised ratio (scenarios) | "

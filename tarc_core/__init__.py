@@ -26,6 +26,7 @@ _EXPORTS = {
     "td_target": "smdp",
     "discounted_query_ratio": "smdp",
     "decision_query_ratio": "smdp",
+    "lowest_query_ratio": "smdp",
     "DualAscent": "lagrangian",
     "VecEnv": "vec_env",
     "TimeAdaptiveVecEnv": "wrappers",

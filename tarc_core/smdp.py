@@ -25,6 +25,7 @@ __all__ = [
     "td_target",
     "discounted_query_ratio",
     "decision_query_ratio",
+    "lowest_query_ratio",
 ]
 
 
@@ -196,3 +197,12 @@ def decision_query_ratio(episode_time: Tensor, steps: Tensor, gamma: float) -> T
         return (w.sum() / covered.clamp_min(1e-12)).to(torch.float32)
     covered = (w * (1.0 - gamma**k)).sum()
     return ((1.0 - gamma) * w.sum() / covered.clamp_min(1e-300)).to(torch.float32)
+
+
+def lowest_query_ratio(max_hold: int, gamma: float) -> float:
+    """The smallest discounted query ratio a policy holding at most ``max_hold`` steps can realise:
+    every decision held ``max_hold`` steps, ``(1 - gamma) / (1 - gamma^max_hold)`` (each decision's own
+    ratio in :func:`decision_query_ratio` falls with its hold). A budget K below it cannot be met."""
+    if max_hold < 1:
+        raise ValueError(f"max_hold must be >= 1, got {max_hold}")
+    return 1.0 / max_hold if gamma == 1.0 else (1.0 - gamma) / (1.0 - gamma**max_hold)

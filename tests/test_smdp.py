@@ -8,6 +8,7 @@ from tarc_core.smdp import (
     decision_rewards,
     discounted_query_ratio,
     gae,
+    lowest_query_ratio,
     td_target,
 )
 
@@ -193,3 +194,21 @@ def test_decision_query_ratio_matches_episode_ratio(gamma):
 def test_bad_durations_rejected():
     with pytest.raises(ValueError, match="durations must be >= 1"):
         decision_rewards(torch.zeros(4), torch.tensor([1, 0]), 0.9)
+
+
+@pytest.mark.parametrize("gamma", [0.97, 1.0])
+def test_lowest_query_ratio_is_every_decision_held_longest(gamma):
+    # the batch ratio of any mix of holds 1..4 lies above it; holding 4 every time realises it
+    g = _rng(7)
+    floor = lowest_query_ratio(4, gamma)
+    for _ in range(20):
+        k = torch.randint(1, 5, (200,), generator=g)
+        t_n = torch.cumsum(k, 0) - k
+        assert decision_query_ratio(t_n, k, gamma).item() >= floor - 1e-6
+    k = torch.full((200,), 4)
+    assert abs(decision_query_ratio(torch.cumsum(k, 0) - k, k, gamma).item() - floor) < 1e-6
+    assert lowest_query_ratio(1, gamma) == pytest.approx(1.0)
+    if gamma < 1:  # the Go1's gamma: TARC-4 can go down to 0.262, a hold of at most 3 only to 0.344
+        assert (round(lowest_query_ratio(4, gamma), 3), round(lowest_query_ratio(3, gamma), 3)) == (0.262, 0.344)
+    with pytest.raises(ValueError, match="max_hold must be >= 1, got 0"):
+        lowest_query_ratio(0, gamma)
