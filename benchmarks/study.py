@@ -315,16 +315,8 @@ def plot_budget_traces(curves: dict[str, tuple[float, list[dict[str, Any]]]], ti
         a0.axhline(k, color=color, ls="--", lw=1)
         a0.axhspan(0.95 * k, 1.05 * k, color=color, alpha=0.08)
         a1.plot(x, [c["cost"] for c in curve], color=color, label=label)
-    a0.set_xlabel("env steps")
-    a0.set_ylabel("discounted query ratio (dashed: K, band +-5%)")
-    a0.legend(fontsize=8)
-    a1.set_xlabel("env steps")
-    a1.set_ylabel("lambda (query cost)")
-    a1.legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, title, path, (a0, "env steps", "discounted query ratio (dashed: K, band +-5%)"),
+          (a1, "env steps", "lambda (query cost)"))
 
 
 def plot_budget(rows: list[dict[str, Any]], rewards: Sequence[tuple[str, str]], reference: tuple[str, Any] | None,
@@ -341,9 +333,6 @@ def plot_budget(rows: list[dict[str, Any]], rewards: Sequence[tuple[str, str]], 
     a0.fill_between([lo, hi], [0.95 * lo, 0.95 * hi], [1.05 * lo, 1.05 * hi], color="gray", alpha=0.2, label="+-5%")
     a0.plot(K, [r["train_ratio"] for r in rows], "o-", label="realised (training, last 5 iterations)")
     a0.plot(K, [r["eval_ratio"] for r in rows], "s:", label="realised (evaluation episodes)")
-    a0.set_xlabel("budget K")
-    a0.set_ylabel("discounted query ratio")
-    a0.legend(fontsize=8)
     for (key, label), marker in zip(rewards, ("o-", "s-", "^-")):
         a1.plot(K, [r[key] for r in rows], marker, label=label)
     if reference:
@@ -351,10 +340,16 @@ def plot_budget(rows: list[dict[str, Any]], rewards: Sequence[tuple[str, str]], 
         a1.axhline(u["mean"], color="tab:red", ls="--", label=label)
         if not math.isnan(u["ci"][0]):
             a1.axhspan(u["ci"][0], u["ci"][1], color="tab:red", alpha=0.1)
-    a1.set_xlabel("budget K")
-    a1.set_ylabel("unpenalised evaluation reward")
-    a1.legend(fontsize=8)
+    _save(fig, title, path, (a0, "budget K", "discounted query ratio"), (a1, "budget K", "unpenalised evaluation reward"))
+
+
+def _save(fig, title: str, path: Path, *axes) -> None:
+    """Label each ``(axis, x label, y label)`` and give it a legend, title the figure and write it."""
+    for ax, xlabel, ylabel in axes:
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _pyplot().close(fig)
