@@ -354,7 +354,7 @@ def aggregate(args) -> dict[str, Any]:
                 ("PPO-50Hz (mean, CI)", ref) if ref else None, "Go1: hard query budget by dual ascent (eq. 4)",
                 RESULTS / "go1_budget.png")
     plot_budget_traces({f"K={r['config']['budget']:g}, {r['config']['steps'] / 1e6:g}M":
-                        (r["config"]["budget"], r["train"]["curve"])
+                        (r["config"]["budget"], [r["train"]["curve"]])
                         for r in sorted(budgeted, key=lambda r: (r["config"]["steps"], r["config"]["budget"]))},
                        "Go1 TARC-4: realised query ratio and lambda during training (eq. 4)",
                        RESULTS / "go1_budget_traces.png")

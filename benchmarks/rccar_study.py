@@ -44,9 +44,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_learning_curves,
-                              print_progress, recorded_steps, run_plan, seed_summary, select_runs,
-                              write_json)
+from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_budget_traces,
+                              plot_learning_curves, print_progress, recorded_steps, run_plan, seed_summary,
+                              select_runs, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_WORK = "~/.cache/tarc/rccar_study"
@@ -125,7 +125,8 @@ class Study:
         return RESULTS / f"{self.prefix}_runs"
 
     def out(self, suffix: str) -> Path:
-        """An aggregate output: ``study.md``, ``summary.json``, ``learning_curves.png``, ``budget.png``."""
+        """An aggregate output: ``study.md``, ``summary.json``, ``learning_curves.png``, ``budget.png``,
+        ``budget_traces.png``."""
         return RESULTS / f"{self.prefix}_{suffix}"
 
 
@@ -322,6 +323,10 @@ def aggregate(args) -> dict[str, Any]:
     study.out("summary.json").write_text(json.dumps(summary, indent=1, allow_nan=True))
     _plot_curves(recs, study)
     _plot_budget(budget_rows, sets["eval_train_starts"]["table"].get("PPO-30Hz"), study)
+    plot_budget_traces({f"K={k:g}": (k, [r["train"]["curve"] for r in budget if r["config"]["budget"] == k])
+                        for k in sorted({r["config"]["budget"] for r in budget})},
+                       f"RC car TARC-{BUDGET_HOLD}: realised query ratio and lambda during training (eq. 4)",
+                       study.out("budget_traces.png"))
     _print(summary)
     _write_note(summary, study)
     return summary
@@ -519,7 +524,8 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
             out.append(f"| {r['K']:g} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
                        f"({'within' if r['within_5pct'] else 'outside'} 5%) | {r['eval_ratio']:.3f} | {r['final_lambda']:.3f} | "
                        f"{r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} |")
-        out += ["", f"Plot: `{study.out('budget.png').name}`. Paper (figure 3, Go1): realised ratio within 5% of K for "
+        out += ["", f"Plot: `{study.out('budget.png').name}`; ratio and lambda along training: "
+                f"`{study.out('budget_traces.png').name}`. Paper (figure 3, Go1): realised ratio within 5% of K for "
                 "every K.", ""]
     if s["cost_sweep"]:
         out += [f"## Query-cost sensitivity (TARC-{COST_HOLD}, seed 0; appendix C)", "",

@@ -301,20 +301,23 @@ def plot_learning_curves(curves: dict[str, list[list[dict[str, Any]]]], panels: 
     plt.close(fig)
 
 
-def plot_budget_traces(curves: dict[str, tuple[float, list[dict[str, Any]]]], title: str, path: Path) -> None:
-    """Per hard-budget run (``label -> (K, training history)``), the realised discounted query ratio against env
-    steps with its budget K as a dashed line of the same colour (its +-5 % band shaded), and lambda (the
-    history's ``cost``, eq. 4) against env steps: whether dual ascent settles on K, and when."""
+def plot_budget_traces(curves: dict[str, tuple[float, list[list[dict[str, Any]]]]], title: str, path: Path) -> None:
+    """Per hard-budget setting (``label -> (K, training histories of its seeds)``), the realised discounted
+    query ratio against env steps with K as a dashed line of the same colour (its +-5 % band shaded), and
+    lambda (the histories' ``cost``, eq. 4) against env steps: whether dual ascent settles on K, and when."""
     if not curves:
         return
     plt = _pyplot()
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4))
-    for i, (label, (k, curve)) in enumerate(curves.items()):
-        color, x = f"C{i}", [c["env_steps"] for c in curve]
-        a0.plot(x, [c["query_ratio"] for c in curve], color=color, label=label)
+    for i, (label, (k, histories)) in enumerate(curves.items()):
+        color = f"C{i}"
+        for j, curve in enumerate(histories):
+            x, name = [c["env_steps"] for c in curve], (f"{label} ({len(histories)} seeds)" if len(histories) > 1
+                                                        else label) if j == 0 else None
+            a0.plot(x, [c["query_ratio"] for c in curve], color=color, lw=1.2, label=name)
+            a1.plot(x, [c["cost"] for c in curve], color=color, lw=1.2, label=name)
         a0.axhline(k, color=color, ls="--", lw=1)
         a0.axhspan(0.95 * k, 1.05 * k, color=color, alpha=0.08)
-        a1.plot(x, [c["cost"] for c in curve], color=color, label=label)
     _save(fig, title, path, (a0, "env steps", "discounted query ratio (dashed: K, band +-5%)"),
           (a1, "env steps", "lambda (query cost)"))
 

@@ -44,7 +44,7 @@ def test_small_study_aggregate_reproduces_the_committed_table(tmp_path, monkeypa
     summary = study_mod.aggregate(argparse.Namespace(study="cpu", work=str(tmp_path / "work"), eval_episodes=100))
     assert (tmp_path / "rccar_study.md").read_text() == (COMMITTED / "rccar_study.md").read_text()
     assert summary["runs"] == len(list((COMMITTED / "rccar_runs").glob("*.json")))
-    for name in ("rccar_learning_curves.png", "rccar_budget.png", "rccar_summary.json"):
+    for name in ("rccar_learning_curves.png", "rccar_budget.png", "rccar_budget_traces.png", "rccar_summary.json"):
         assert (tmp_path / name).stat().st_size > 0
 
 
