@@ -22,7 +22,8 @@ The plan, started in this order (so a study cut short still has every part):
    whether TARC-4 leaves the collapse and how far each gets when the budget grows; reported apart;
 5. seeds 1 and 2 of the warm-up chain (:func:`warm_chain`: TARC-4 with c ramped in over 5M env steps, trained
    to 10M, 20M, 30M and 40M, seed 0 being a probe), so the longer runs compare over seeds at each budget;
-6. the tight budgets K = 0.3 and 0.4 trained on to :data:`LONG_STEPS` (:data:`BUDGETS_LONG`).
+6. the tight budgets K = 0.3 and 0.4 trained on to :data:`LONG_STEPS` (:data:`BUDGETS_LONG`), with TARC-4 at
+   c = 0 to the same length between them (the ratio the task alone chooses there, which says which K can bind).
 
 Each run trains with ``tarc go1 train``'s code (Playground's Go1 PPO settings, domain randomisation and
 pushes on), then is scored on the three fixed 20-s scenarios of ``robots.go1.scenarios`` (the same
@@ -126,6 +127,9 @@ def plan() -> list[Run]:
             for m, s in LONG]
     budget_long = [Run(f"{b.name}_{LONG_STEPS // 1_000_000}M", b.method, "budget", 0, b.cfg, LONG_STEPS, b.name)
                    for b in budget if b.cfg["budget"] in BUDGETS_LONG]
+    free = next(r for r in probe if r.cfg.get("cost") == 0.0)
+    budget_long.insert(1, Run(f"{free.name}_{LONG_STEPS // 1_000_000}M", free.method, "probe", 0, free.cfg, LONG_STEPS,
+                              free.name))
     return (main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long + [r for s in WARM_SEEDS for r in warm_chain(s)]
             + budget_long)
 
@@ -297,7 +301,7 @@ def aggregate(args) -> dict[str, Any]:
         curve, warmup = r["train"]["curve"], r["config"].get("cost_warmup", 0)
         return {"method": r["method"], "seed": r["seed"], "c": r["config"]["cost"], "cost_warmup": warmup,
                 "return_at_warmup_end": next((c["episode_return"] for c in curve if c["env_steps"] >= warmup), None),
-                "env_steps": r["train"]["env_steps"],
+                "env_steps": r["train"]["env_steps"], "steps": r["config"]["steps"],
                 "train_ratio": float(np.mean([c["query_ratio"] for c in curve[-5:]])),
                 "final_train_return": curve[-1]["episode_return"], **{k: r["summary"][k] for k in METRICS}}
 
@@ -386,6 +390,13 @@ def claim_lines(comparisons: dict[str, dict[str, Any]], pending_together: bool =
     return out
 
 
+def _free_probe(s: dict[str, Any], steps: int | None = None) -> dict[str, Any] | None:
+    """The TARC-4 c = 0 probe trained to ``steps`` (default: its shortest): the query ratio the task reward
+    alone chooses, against which a budget binds or not."""
+    free = sorted((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), key=lambda r: r["steps"])
+    return next((r for r in free if steps is None or r["steps"] == steps), None)
+
+
 def _write_note(s: dict[str, Any]) -> None:
     t = s["table"]
     cell = lambda m, k, d=2: (f"{fmt(t[m][k]['mean'], d)} [{fmt(t[m][k]['ci'][0], d)}, "  # noqa: E731
@@ -440,7 +451,7 @@ def _write_note(s: dict[str, Any]) -> None:
                 f"{r['unpenalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} |" for r in s["budget_study"]]
         out += ["", "Paper (figure 3): realised ratio within 5% of K for every K; reward below PPO-50Hz at K = 0.3-0.4, "
                 "within its CI at K >= 0.6. Plot: `go1_budget.png`."]
-        free = next((r for r in s.get("probes", []) if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
+        free = _free_probe(s, s["budget_study"][0]["steps"])
         if free:
             out += ["", binding_line(s["budget_study"], free["train_ratio"], f"TARC-{BUDGET_HOLD}")]
         f, low = s["budget_floor"], min(BUDGETS)
@@ -461,6 +472,11 @@ def _write_note(s: dict[str, Any]) -> None:
         out += ["", "A final lambda above 0 means the budget bound at the end (the policy would query more if free); "
                 "at lambda = 0 the realised ratio is the free policy's. Ratio and lambda along training: "
                 "`go1_budget_traces.png`."]
+        for n in sorted({r["steps"] for r in s["budget_long"]}):
+            free = _free_probe(s, n)
+            if free:
+                out += ["", binding_line([r for r in s["budget_long"] if r["steps"] == n], free["train_ratio"],
+                                         f"TARC-{BUDGET_HOLD} at {n:,} env steps")]
     if s.get("probes"):
         out += ["", "## Targeted runs", "",
                 "| run | seed | c | env steps | final training return | unpenalised (scenarios) | queries / 1000 steps | falls |",
@@ -476,7 +492,7 @@ def _write_note(s: dict[str, Any]) -> None:
         warms = sorted((r for r in s["probes"] if r.get("cost_warmup")),
                        key=lambda r: (r["cost_warmup"], r["seed"], r["env_steps"]))
         warm = warms[0] if warms else None
-        free = next((r for r in s["probes"] if r["method"] == f"TARC-{BUDGET_HOLD} c=0"), None)
+        free = _free_probe(s)
         if warm and free and warm["fall_fraction"] >= 0.5:
             out += ["", f"Ramping c in from 0 over the first {warm['cost_warmup']:,} env steps ({warm['method']}) does not avoid it: "
                     f"{warm['unpenalized_reward']:.2f} unpenalised, {100 * warm['fall_fraction']:.0f}% falls. Even at c = 0 "

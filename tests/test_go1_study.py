@@ -12,7 +12,7 @@ from benchmarks.study import select_runs
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4 + 2
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4 + 3
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
@@ -27,18 +27,20 @@ def test_plan_starts_with_seed_zero_of_every_part():
     long = [r for r in runs if r.group == "long"]
     pairs = [("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1), ("PPO-20Hz", 0), ("PPO-20Hz", 2), ("PPO-50Hz", 0),
              ("PPO-50Hz", 2)]
-    assert runs[-len(pairs) - 10:-10] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
+    assert runs[-len(pairs) - 11:-11] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
     assert [(r.continues, r.steps) for r in long] == [(f"{m}_s{s}", 10_000_000) for m, s in pairs]
     assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"]
     # besides them the warm-up chains have their own budget, each run continuing the one before of its seed;
     # seed 0's is a probe before seeds 1-2 of the main runs, seeds 1 and 2 repeat it after the longer runs; the two
-    # tight budgets trained on to 10M (their study-budget run's settings, from its checkpoint) come last
+    # tight budgets trained on to 10M (their study-budget run's settings, from its checkpoint) come last, with the
+    # free TARC-4 (c = 0) to 10M between them
     by_name = {r.name: r for r in runs}
     chains = {s: [f"TARC-4_c0.005_w5M_{n}M_s{s}" for n in (10, 20, 30, 40)] for s in (0, 1, 2)}
-    tight = [by_name[f"TARC-4_K{k}_s0_10M"] for k in ("0.3", "0.4")]
-    assert runs[-2:] == tight and [(r.group, r.steps, r.continues) for r in tight] == [
-        ("budget", 10_000_000, "TARC-4_K0.3_s0"), ("budget", 10_000_000, "TARC-4_K0.4_s0")]
-    assert [r.cfg for r in tight] == [cfg["TARC-4_K0.3_s0"], cfg["TARC-4_K0.4_s0"]]
+    tight = [by_name[n] for n in ("TARC-4_K0.3_s0_10M", "TARC-4_c0_s0_10M", "TARC-4_K0.4_s0_10M")]
+    assert runs[-3:] == tight and [(r.group, r.steps, r.continues) for r in tight] == [
+        ("budget", 10_000_000, "TARC-4_K0.3_s0"), ("probe", 10_000_000, "TARC-4_c0_s0"),
+        ("budget", 10_000_000, "TARC-4_K0.4_s0")]
+    assert [r.cfg for r in tight] == [cfg["TARC-4_K0.3_s0"], cfg["TARC-4_c0_s0"], cfg["TARC-4_K0.4_s0"]]
     assert {r.name for r in runs if r.steps} == ({r.name for r in long} | {w for c in chains.values() for w in c}
                                                  | {r.name for r in tight})
     for s, warm in chains.items():
@@ -46,7 +48,7 @@ def test_plan_starts_with_seed_zero_of_every_part():
                                                                             (30_000_000, warm[1]), (40_000_000, warm[2])]
         assert all(cfg[w] == dict(variant="tarc", max_hold=4, cost=0.005, cost_warmup=5_000_000, seed=s) for w in warm)
         assert names.index(warm[0]) < names.index(warm[1]) < names.index(warm[2]) < names.index(warm[3])
-    assert names.index(chains[0][-1]) < names.index("PPO-50Hz_s1") and names[-10:-2] == chains[1] + chains[2]
+    assert names.index(chains[0][-1]) < names.index("PPO-50Hz_s1") and names[-11:-3] == chains[1] + chains[2]
 
 
 def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
@@ -145,6 +147,10 @@ def test_a_budget_trained_on_is_its_own_row_and_the_traces_are_plotted(tmp_path,
     for sc in recs[-1]["eval"]["scenarios"].values():
         sc["fall_fraction"] = 0.25
     recs[-1]["summary"] = {k: study.scenario_mean(recs[-1]["eval"], k) for k in study.METRICS}
+    for name, n, ratio in (("TARC-4_c0_s0", 6000, 0.34), ("TARC-4_c0_s0_10M", 10_000_000, 0.29)):
+        free = _record(name, "TARC-4 c=0", "probe", 0, 10.0, 300, ratio=ratio)
+        free["config"].update(cost=0.0, steps=n)
+        recs.append(free)
     for r in recs:
         (tmp_path / "go1_runs" / f"{r['name']}.json").write_text(json.dumps(r))
     s = study.aggregate(argparse.Namespace())
@@ -159,6 +165,11 @@ def test_a_budget_trained_on_is_its_own_row_and_the_traces_are_plotted(tmp_path,
     assert "= 0.262 at gamma = 0.97. The authors' TARC-4 holds at most 3 steps, so its floor is 0.344: K = 0.3 lies" in md
     assert "| 0.3 | 10,000,000 | 0.305 | 1.7% (within 5%) | 0.305 | 0.0020 | 16.00 | 300 | 25% |" in md
     assert (tmp_path / "go1_budget_traces.png").stat().st_size > 0
+    # each length's budgets are read against the free ratio at that length: 0.3 binds at 6,000 steps, not at 10M
+    assert "below the ratio TARC-4 chooses at c = 0 (0.340) are tracked within 5% (realised 0.280," in md
+    assert ("K = 0.3 lies above it: there the constraint cannot bind, lambda stays near 0 (final 0.0020) and the "
+            "realised ratio is the free policy's (0.305)") in md
+    assert "below the ratio TARC-4 at 10,000,000 env steps chooses at c = 0" not in md
 
 
 def test_longer_runs_are_compared_over_seeds_at_each_budget(tmp_path, monkeypatch):
