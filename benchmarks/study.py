@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -171,8 +172,12 @@ def progress_lines(rows: list[dict[str, Any]]) -> list[str]:
 
 def print_progress(runs: Sequence[Any], record: Callable[[Any], Path], target: Callable[[Any], int],
                    work: Path) -> None:
-    """``status``: print :func:`progress_lines` of :func:`progress` (same arguments)."""
-    print("\n".join(progress_lines(progress(runs, record, target, work))))
+    """``status``: print :func:`progress_lines` of :func:`progress` (same arguments). A reader that stops
+    early (``status | head``) ends the output quietly."""
+    try:
+        print("\n".join(progress_lines(progress(runs, record, target, work))), flush=True)
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at interpreter exit
 
 
 def dispatch(args, run_all, aggregate) -> None:

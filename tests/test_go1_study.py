@@ -257,3 +257,15 @@ def test_status_counts_a_short_record_without_its_checkpoint_as_recorded(tmp_pat
     assert out[0].split() == ["PPO-50Hz_s0", "main", "recorded", "at", "2,000,000", "of", "5,000,000", "env", "steps,",
                               "no", "checkpoint"]
     assert out[1].split()[:3] == ["PPO-50Hz_s1_10M", "long", "done"] and out[-1] == "1 done, 1 recorded"
+
+
+def test_status_into_a_reader_that_stops_early_ends_quietly(tmp_path):
+    # `status | head`: the pipe is closed before the child writes; no traceback, exit 0
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-m", "benchmarks.go1_study", "status", "--work", str(tmp_path)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    child.stdout.close()
+    err = child.stderr.read().decode()
+    assert child.wait(timeout=120) == 0 and "Traceback" not in err and "BrokenPipe" not in err, err
