@@ -99,6 +99,9 @@ def test_cli_train_and_resume(tmp_path, capsys):
     assert saved["label"] == "TARC-4" and saved["gamma"] == 0.97 and saved["num_envs"] == 8
     assert (run / "checkpoint.pt").is_file() and list(run.glob("events.out.tfevents.*"))
     assert len(first["curve"]) == 1 and 8 * 20 <= first["env_steps"] <= 8 * 20 * 4
+    # the curve keeps PPO's own signals too (how much of each update the clip let through)
+    assert {"clip_fraction", "approx_kl", "entropy", "action_std"} <= set(first["curve"][0])
+    assert 0.0 <= first["curve"][0]["clip_fraction"] <= 1.0
     with pytest.raises(SystemExit, match="--resume"):  # refuses to overwrite the run
         main([*base, "--steps", "1000"])
     target = first["env_steps"] + 1

@@ -17,13 +17,15 @@ from typing import Any
 
 from robots.common.spec import RobotSpec, TrainConfig
 from tarc_core.ppo import CHECKPOINT_NAME, PPORunner
+from tarc_core.ppo.runner import LOSS_KEYS
 
 __all__ = ["CURVE_KEYS", "METRICS_FILE", "train", "run_dir_of", "open_run"]
 
 METRICS_FILE = "metrics.json"
 CURVE_KEYS = ("env_steps", "wall_time", "episode_return", "episode_return_penalized", "queries_per_1000_steps",
-              "mean_hold", "query_ratio", "cost", "unstable_resets", "fps")
-"""Per-iteration entries of the runner's history kept in ``metrics.json``."""
+              "mean_hold", "query_ratio", "cost", "unstable_resets", "fps", "action_std", *LOSS_KEYS)
+"""Per-iteration entries of the runner's history kept in ``metrics.json``: the training signals and PPO's own
+(losses, entropy, approximate KL and clip fraction: how much of each update the trust region let through)."""
 
 
 def train(spec: RobotSpec, cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
