@@ -25,7 +25,7 @@ from typing import Any, Callable, Sequence
 __all__ = ["run_plan", "select_runs", "recorded_steps", "progress", "progress_lines", "print_progress",
            "write_json", "merge_json",
            "dispatch", "ci", "compare", "seed_summary", "fmt", "budget_table", "plot_learning_curves", "plot_budget",
-           "plot_budget_traces"]
+           "plot_budget_traces", "save_figure", "pyplot"]
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -256,7 +256,7 @@ def binding_line(rows: list[dict[str, Any]], free_ratio: float, method: str) -> 
     return f"- **Which budgets can bind.** {'; '.join(parts)}."
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -272,7 +272,7 @@ def plot_learning_curves(curves: dict[str, list[list[dict[str, Any]]]], panels: 
     seed's steps, band = min-max; a seed that trained more than 5 % longer goes on as a thin line."""
     import numpy as np
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), squeeze=False)
     for m, runs in curves.items():
         if not runs:
@@ -312,7 +312,7 @@ def plot_budget_traces(curves: dict[str, tuple[float, list[list[dict[str, Any]]]
     lambda (the histories' ``cost``, eq. 4) against env steps: whether dual ascent settles on K, and when."""
     if not curves:
         return
-    plt = _pyplot()
+    plt = pyplot()
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4))
     for i, (label, (k, histories)) in enumerate(curves.items()):
         color = f"C{i}"
@@ -323,7 +323,7 @@ def plot_budget_traces(curves: dict[str, tuple[float, list[list[dict[str, Any]]]
             a1.plot(x, [c["cost"] for c in curve], color=color, lw=1.2, label=name)
         a0.axhline(k, color=color, ls="--", lw=1)
         a0.axhspan(0.95 * k, 1.05 * k, color=color, alpha=0.08)
-    _save(fig, title, path, (a0, "env steps", "discounted query ratio (dashed: K, band +-5%)"),
+    save_figure(fig, title, path, (a0, "env steps", "discounted query ratio (dashed: K, band +-5%)"),
           (a1, "env steps", "lambda (query cost)"))
 
 
@@ -333,7 +333,7 @@ def plot_budget(rows: list[dict[str, Any]], rewards: Sequence[tuple[str, str]], 
     ``rewards`` = ``(row key, label)`` lines, ``reference`` = ``(label, seed_summary)`` of a baseline."""
     if not rows:
         return
-    plt = _pyplot()
+    plt = pyplot()
     K = [r["K"] for r in rows]
     lo, hi = min(0.2, min(K) - 0.05), max(0.8, max(K) + 0.05)
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(10, 4))
@@ -348,10 +348,10 @@ def plot_budget(rows: list[dict[str, Any]], rewards: Sequence[tuple[str, str]], 
         a1.axhline(u["mean"], color="tab:red", ls="--", label=label)
         if not math.isnan(u["ci"][0]):
             a1.axhspan(u["ci"][0], u["ci"][1], color="tab:red", alpha=0.1)
-    _save(fig, title, path, (a0, "budget K", "discounted query ratio"), (a1, "budget K", "unpenalised evaluation reward"))
+    save_figure(fig, title, path, (a0, "budget K", "discounted query ratio"), (a1, "budget K", "unpenalised evaluation reward"))
 
 
-def _save(fig, title: str, path: Path, *axes) -> None:
+def save_figure(fig, title: str, path: Path, *axes) -> None:
     """Label each ``(axis, x label, y label)`` and give it a legend, title the figure and write it."""
     for ax, xlabel, ylabel in axes:
         ax.set_xlabel(xlabel)
@@ -360,4 +360,4 @@ def _save(fig, title: str, path: Path, *axes) -> None:
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    _pyplot().close(fig)
+    pyplot().close(fig)
