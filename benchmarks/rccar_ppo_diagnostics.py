@@ -1,6 +1,6 @@
 """Why a TARC-i trails the fixed rate it settles at: PPO's own signals along training, per method.
 
-    python -m benchmarks.rccar_ppo_diagnostics [--work ~/.cache/tarc/rccar_study] [--methods A,B,...]
+    python -m benchmarks.rccar_ppo_diagnostics [--work ~/.cache/tarc/rccar_study] [--methods A,B,...]  # default: all
 
 The RC car's TARC-4 ends holding every action 4 steps, as PPO-7.5Hz and TARC-4 with its hold pinned do,
 yet scores below both (the paper study's ablation). The three differ only while the hold is still being
@@ -31,7 +31,8 @@ from benchmarks.study import pyplot, save_figure, write_json
 
 SIGNALS = ("clip_fraction", "approx_kl", "entropy", "action_std", "mean_hold", "episode_return")
 PHASES = (("first quarter", 0.0, 0.25), ("second quarter", 0.25, 0.5), ("second half", 0.5, 1.0001))
-DEFAULT_METHODS = ("TARC-4", "TARC-4 pinned", "PPO-7.5Hz")
+PLOTTED = ("TARC-4", "TARC-4 pinned", "PPO-7.5Hz")
+"""The ablation's three, drawn per seed in the plot (the table has every method asked for)."""
 STUDY = STUDIES["paper"]
 
 
@@ -127,23 +128,24 @@ def plot(d: dict[str, Any], path: Path) -> None:
     keys = (("clip_fraction", "PPO clip fraction"), ("mean_hold", "mean hold (steps)"),
             ("episode_return", "training episode return"))
     fig, axes = plt.subplots(1, len(keys), figsize=(15, 4))
-    for i, (m, runs) in enumerate(d["curves"].items()):
+    for i, (m, runs) in enumerate((m, r) for m, r in d["curves"].items() if m in PLOTTED):
         for j, r in enumerate(runs):
             for ax, (k, _) in zip(axes, keys):
                 ax.plot(r["env_steps"], r[k], color=f"C{i}", lw=1, alpha=0.8, label=m if j == 0 else None)
-    save_figure(fig, "RC car, paper budget: PPO's signals per seed", path,
+    save_figure(fig, f"RC car, paper budget: PPO's signals per seed ({', '.join(PLOTTED)})", path,
                 *((ax, "env steps", label) for ax, (_, label) in zip(axes, keys)))
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.rccar_ppo_diagnostics", description=__doc__.split("\n\n")[0])
     p.add_argument("--work", default="~/.cache/tarc/rccar_study", help="the RC study's work folder (its --work)")
-    p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help="comma list of the study's method names "
-                   f"(default: {','.join(DEFAULT_METHODS)})")
+    p.add_argument("--methods", default=None, help="comma list of the study's method names (default: the main "
+                   "comparison's and the ablation's)")
     args = p.parse_args(argv)
-    methods = tuple(m for m in args.methods.split(",") if m)
+    methods = (tuple(m for m in args.methods.split(",") if m) if args.methods else
+               tuple(m for m, _ in STUDY.methods) + tuple(a.method for a in STUDY.ablations))
     known = {r["method"] for r in (json.loads(f.read_text()) for f in STUDY.runs.glob("*.json"))}
-    bad = [m for m in methods if m not in known]
+    bad = [m for m in methods if m not in known] if args.methods else []
     if bad:
         p.error(f"--methods: unknown {', '.join(map(repr, bad))}; the study has {', '.join(sorted(known))}")
     d = diagnose(methods, Path(args.work).expanduser())

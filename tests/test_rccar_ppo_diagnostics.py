@@ -58,7 +58,7 @@ def test_cli_writes_the_table_per_method_and_refuses_an_unknown_method(tmp_path,
     diag.main(["--work", str(tmp_path / "work")])
     md = (tmp_path / "rccar_paper_ppo_diagnostics.md").read_text()
     assert "| TARC-4 | 0 (record), 1 (record) | first quarter | 0.3 | 0.06 |" in md
-    assert "**First quarter.** Clip fraction TARC-4 0.300, TARC-4 pinned 0.100, PPO-7.5Hz 0.100;" in md
+    assert "**First quarter.** Clip fraction PPO-7.5Hz 0.100, TARC-4 0.300, TARC-4 pinned 0.100;" in md
     d = json.loads((tmp_path / "rccar_paper_ppo_diagnostics.json").read_text())
     assert d["methods"]["TARC-4"]["seeds"] == [0, 1] and len(d["curves"]["TARC-4"]) == 2
     assert (tmp_path / "rccar_paper_ppo_diagnostics.png").stat().st_size > 0
