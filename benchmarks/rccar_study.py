@@ -24,9 +24,10 @@ other seeds of 1. and 2.):
    (seed 0; paper study: seeds 0-4);
 3. the soft-constraint sensitivity (appendix C): TARC-4 with c in {0.01, 0.03, 0.3, 1.0}, seed 0
    (c = 0.1 is the main comparison's TARC-4);
-4. paper study: targeted seed-0 probes of the hard constraint, and an ablation over seeds 0-4, TARC-4
-   with its hold pinned at 4 (``--pin-hold``), which tells why TARC-4 trails PPO-7.5Hz at the rate it
-   settles at (``--only ablation`` starts it; it is last in the plan).
+4. paper study: targeted seed-0 probes of the hard constraint, and two ablations over seeds 0-4 that tell
+   why TARC-4 trails PPO-7.5Hz at the rate it settles at: TARC-4 with its hold pinned at 4
+   (``--pin-hold``) and TARC-4 whose hold starts at 4 (``--init-hold 4``) (``--only ablation`` starts
+   them; they are last in the plan).
 
 ``aggregate`` builds the table (per-method mean and bootstrap CI over seeds; TARC-i vs its matched
 fixed rate and vs PPO-30Hz with the exact permutation p and TOST at 5 % of the baseline mean; the
@@ -76,21 +77,37 @@ below TARC-10's free ratio (K = 0.15)."""
 
 class Ablation(NamedTuple):
     """A targeted run, over the main seeds, that removes one part of a TARC-i: read against the TARC-i
-    (``free``) and the fixed rate it settles at (``fixed``)."""
+    (``free``) and the fixed rate it settles at (``fixed``). ``about`` says what it keeps and changes (the
+    note's lead), ``like_fixed`` / ``like_free`` what it means when it scores like the one and not the other."""
 
     name: str
     method: str
     cfg: dict[str, Any]
     free: str
     fixed: str
+    about: str
+    like_fixed: str
+    like_free: str
 
 
 ABLATIONS = (Ablation("TARC-4-pinned", "TARC-4 pinned", dict(variant="tarc", max_hold=4, pin_hold=True),
-                      "TARC-4", "PPO-7.5Hz"),)
-"""TARC-4 with its hold pinned at 4 (time feature, c = 0.1 and the per-decision returns kept, no duration head).
-TARC-4 settles at 7.5 Hz, always its longest hold, yet trails PPO-7.5Hz at that rate: if the pinned run scores like
-PPO-7.5Hz, learning the hold (its exploration and entropy) costs the reward; if it scores like TARC-4, the rest of
-the formulation does (the time feature, the query cost)."""
+                      "TARC-4", "PPO-7.5Hz",
+                      "keeps TARC-4's time feature, query cost and per-decision returns and holds every decision for 4 "
+                      "steps (`--pin-hold`, no duration head)",
+                      "choosing the hold (its exploration and entropy) is what costs the reward",
+                      "the rest of the formulation (time feature, query cost) costs the reward, not choosing the hold"),
+             Ablation("TARC-4-init4", "TARC-4 from hold 4", dict(variant="tarc", max_hold=4, init_hold=4),
+                      "TARC-4", "PPO-7.5Hz",
+                      "is TARC-4 whose duration head starts on hold 4 with probability 0.9 instead of near-uniform "
+                      "(`--init-hold 4`), free to choose from there",
+                      "the early transient of the hold (from near-uniform to 4 while the query cost outweighs the task "
+                      "reward, with PPO's joint ratio clipped more often) is what costs the reward",
+                      "starting the hold where TARC-4 ends does not recover the reward: the early transient is not the "
+                      "cause"))
+"""TARC-4 settles at 7.5 Hz, always its longest hold, yet trails PPO-7.5Hz at that rate. Pinned at 4: if it scores
+like PPO-7.5Hz, learning the hold costs the reward; if like TARC-4, the rest of the formulation does (the time
+feature, the query cost). Started at hold 4: whether the cost is the hold's early transient (its first ~10M env
+steps, while c dominates the reward) rather than choosing a hold at all."""
 MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
            "TARC-9": "PPO-7.5Hz"}
 """Matched fixed rates: the paper pairs TARC-4 with 10 Hz and TARC-5 with 7.5 Hz (appendix C); TARC-10
@@ -350,8 +367,11 @@ def _ablations(recs: list[dict[str, Any]], study: Study) -> list[dict[str, Any]]
                          "comparisons": {f"{a.method} vs {b}": compare(reward[a.method], reward[b])
                                          for b in (a.fixed, a.free)}}
         out.append({"method": a.method, "free": a.free, "fixed": a.fixed, "config": a.cfg, "sets": sets,
+                    "about": a.about, "like_fixed": a.like_fixed, "like_free": a.like_free,
                     "free_settles": [_settles(r, a.cfg["max_hold"]) for r in recs
-                                     if r["method"] == a.free and r["group"] == "main"]})
+                                     if r["method"] == a.free and r["group"] == "main"],
+                    "settles": [] if a.cfg.get("pin_hold") else [_settles(r, a.cfg["max_hold"]) for r in recs
+                                                                 if r["method"] == a.method]})
     return out
 
 
@@ -369,17 +389,27 @@ def _settles(rec: dict[str, Any], hold: int) -> dict[str, Any]:
 
 def _settle_line(a: dict[str, Any]) -> list[str]:
     """How long the free TARC-i samples holds shorter than its longest in training (from its learning curves)."""
-    st = [x for x in a["free_settles"] if x["iteration"]]
-    if not st:
-        return []
     hold = a["config"]["max_hold"]
-    its, steps = [x["iteration"] for x in st], [x["env_steps"] / 1e6 for x in st]
-    return [f"In training, {a['free']}'s sampled holds are its longest for good (queries within 1% of "
-            f"{1000 / hold:g} per 1000 env steps) from PPO iteration {min(its)}-{max(its)} of {st[0]['iterations']} "
-            f"({min(steps):.1f}M-{max(steps):.1f}M env steps, {len(st)} seeds) on: from there it acts as "
-            f"{a['method']} does (the same holds, time feature and query cost), so the two differ in those first "
-            "iterations and in the duration head's share of the network and of the loss.",
-            ""]
+
+    def span(rows: list[dict[str, Any]]) -> str | None:
+        st = [x for x in rows if x["iteration"]]
+        if not st:
+            return None
+        its, steps = [x["iteration"] for x in st], [x["env_steps"] / 1e6 for x in st]
+        return (f"from PPO iteration {min(its)}-{max(its)} of {st[0]['iterations']} ({min(steps):.1f}M-{max(steps):.1f}M "
+                f"env steps, {len(st)} seeds) on")
+
+    free, own = span(a["free_settles"]), span(a.get("settles", []))
+    if not free:
+        return []
+    line = (f"In training, {a['free']}'s sampled holds are its longest for good (queries within 1% of {1000 / hold:g} "
+            f"per 1000 env steps) {free}")
+    if a["config"].get("pin_hold"):
+        line += (f": from there it acts as {a['method']} does (the same holds, time feature and query cost), so the two "
+                 "differ in those first iterations and in the duration head's share of the network and of the loss.")
+    else:
+        line += f"; {a['method']}'s {own}." if own else "."
+    return [line, ""]
 
 
 def _ablation_reading(a: dict[str, Any], key: str) -> str:
@@ -390,11 +420,9 @@ def _ablation_reading(a: dict[str, Any], key: str) -> str:
         return "each of the three needs >= 2 seeds for a test"
     like_fixed, like_free = vs_fixed["permutation_p"] >= 0.05, vs_free["permutation_p"] >= 0.05
     if like_fixed and not like_free:
-        return (f"it scores like {a['fixed']} and differs from {a['free']}: choosing the hold (its exploration and "
-                "entropy) is what costs the reward")
+        return f"it scores like {a['fixed']} and differs from {a['free']}: {a['like_fixed']}"
     if like_free and not like_fixed:
-        return (f"it scores like {a['free']} and differs from {a['fixed']}: the rest of the formulation (time "
-                "feature, query cost) costs the reward, not choosing the hold")
+        return f"it scores like {a['free']} and differs from {a['fixed']}: {a['like_free']}"
     if not like_fixed and not like_free:
         return f"it differs from both {a['fixed']} and {a['free']}: both parts matter"
     return f"it differs from neither {a['fixed']} nor {a['free']} at these seeds: undecided"
@@ -543,10 +571,8 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
         out += ["", "With c = 0 the query ratio is what the task reward alone chooses; a budget K above it cannot bind "
                 "(eq. 1 is an inequality), a budget below it must be tracked by dual ascent.", ""]
     for a in s.get("ablations", []):
-        out += [f"## Ablation: {a['method']} (hold pinned at {a['config']['max_hold']}), against {a['free']} and "
-                f"{a['fixed']}", "",
-                f"{a['method']} keeps {a['free']}'s time feature, query cost and per-decision returns and holds every "
-                f"decision for {a['config']['max_hold']} steps (`--pin-hold`, no duration head).", "",
+        out += [f"## Ablation: {a['method']}, against {a['free']} and {a['fixed']}", "",
+                f"{a['method']} {a['about']}.", "",
                 *_settle_line(a),
                 "| evaluation set | method | seeds | unpenalised | control freq (Hz) |", "|---|---|---|---|---|"]
         for key, st in a["sets"].items():

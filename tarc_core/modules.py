@@ -43,6 +43,21 @@ class ActorCritic(nn.Module):
             self.actor[-1].weight.mul_(0.01)
             self.actor[-1].bias.zero_()
 
+    @torch.no_grad()
+    def start_at_hold(self, hold: int, prob: float = 0.9) -> None:
+        """Start the duration head at ``hold`` with probability ``prob`` (the other holds share the rest)
+        instead of near-uniform: the last layer's bias of that logit is log(prob (i - 1) / (1 - prob)).
+        Used before training only; its weights stay as initialised."""
+        if self.num_durations == 1:
+            raise ValueError("start_at_hold needs a duration head (more than one allowed hold)")
+        if not 1 <= hold <= self.num_durations:
+            raise ValueError(f"hold must be in 1..{self.num_durations}, got {hold!r}")
+        if not 0.0 < prob < 1.0:
+            raise ValueError(f"prob must be in (0, 1), got {prob!r}")
+        bias = self.actor[-1].bias
+        bias[self.action_dim:] = 0.0
+        bias[self.action_dim + hold - 1] = math.log(prob * (self.num_durations - 1) / (1.0 - prob))
+
     # --- distributions ---------------------------------------------------------------------------
     # Closed forms of torch.distributions' Normal and Categorical (the same operations, in the same
     # order), without their per-call argument validation and object overhead, and free of data-dependent

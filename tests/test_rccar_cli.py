@@ -25,6 +25,9 @@ from robots.cli import main
         (["--budget", "0.5", "--dual-lr", "0"], "dual-lr must be a finite number > 0, got 0"),
         (["--variant", "fixed", "--pin-hold"], "--pin-hold applies to --variant tarc only"),
         (["--pin-hold", "--budget", "0.5"], "--pin-hold fixes the query ratio, so --budget cannot apply"),
+        (["--init-hold", "5"], "init-hold must be in 1..4 (--max-hold), got 5"),
+        (["--init-hold", "0"], "init-hold must be an integer >= 1, got 0"),
+        (["--pin-hold", "--init-hold", "4"], "--init-hold applies to --variant tarc without --pin-hold only"),
     ],
 )
 def test_bad_train_input_is_one_line(argv, needle, tmp_path, capsys):

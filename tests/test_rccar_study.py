@@ -17,8 +17,8 @@ COMMITTED = Path(study_mod.__file__).resolve().parent / "results"
 def test_paper_plan_runs_seed_zero_of_every_part_first():
     runs = plan(STUDIES["paper"])
     names = [r.name for r in runs]
-    # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the pinned-hold ablation x 5 seeds
-    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 7 + 5
+    # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the two ablations x 5 seeds
+    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 7 + 2 * 5
     first = runs[:19]
     assert {r.seed for r in first} == {0} and {r.group for r in first} == {"main", "budget", "cost", "probe"}
     probes = {r.name: r.cfg for r in runs if r.group == "probe"}
@@ -32,8 +32,10 @@ def test_paper_plan_runs_seed_zero_of_every_part_first():
     assert {r.cfg["max_hold"] for r in runs if r.method in ("TARC-3", "TARC-9")} == {3, 9}
     assert STUDIES["paper"].steps == 75_000_000 and STUDIES["paper"].envs == 2048
     ablation = [r for r in runs if r.group == "ablation"]
-    assert runs[-5:] == ablation and [r.seed for r in ablation] == [0, 1, 2, 3, 4]
+    assert runs[-10:] == ablation and [r.seed for r in ablation] == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4]
     assert ablation[0].cfg == dict(variant="tarc", max_hold=4, pin_hold=True, seed=0)
+    assert ablation[1].name == "TARC-4-init4_s0" and ablation[1].cfg == dict(variant="tarc", max_hold=4, init_hold=4,
+                                                                               seed=0)
     cpu = [r.name for r in plan(STUDIES["cpu"])]
     assert "TARC-3_s0" not in cpu and len(cpu) == 6 * 5 + 4 + 4
 
@@ -95,7 +97,7 @@ def test_pinned_hold_ablation_is_read_against_the_free_tarc_and_the_fixed_rate(p
             + [_record("PPO-7.5Hz", "main", s, v, 85.0, 7.5) for s, v in enumerate((139.0, 140.0, 141.0, 142.0))]
             + [_record("TARC-4 pinned", "ablation", s, v, 85.0, 7.5) for s, v in enumerate(pinned)]
             + [_record("PPO-30Hz", "main", 0, 150.0, 100.0, 30.0)])
-    (a,) = study_mod._ablations(recs, STUDIES["paper"])
+    (a,) = study_mod._ablations(recs, STUDIES["paper"])  # the started-at-4 ablation has no records: left out
     st = a["sets"]["eval_train_starts"]
     assert st["table"]["TARC-4 pinned"]["unpenalized_reward"]["seeds"] == list(pinned)
     assert set(st["comparisons"]) == {"TARC-4 pinned vs PPO-7.5Hz", "TARC-4 pinned vs TARC-4"}
@@ -122,9 +124,22 @@ def test_pinned_hold_ablation_gets_its_section_in_the_paper_note(tmp_path, monke
     monkeypatch.setattr(study_mod, "RESULTS", tmp_path)
     summary = study_mod.aggregate(argparse.Namespace(study="paper", work=str(tmp_path / "work"), eval_episodes=100))
     md = (tmp_path / "rccar_paper_study.md").read_text()
-    assert "## Ablation: TARC-4 pinned (hold pinned at 4), against TARC-4 and PPO-7.5Hz" in md
+    assert "## Ablation: TARC-4 pinned, against TARC-4 and PPO-7.5Hz" in md
     (a,) = summary["ablations"]
     pinned = a["sets"]["eval_train_starts"]["table"]["TARC-4 pinned"]["unpenalized_reward"]["seeds"]
     assert len(pinned) == 2 and f"| training starts | TARC-4 pinned | 2 | {sum(pinned) / 2:.2f} [" in md
     line = next(ln for ln in md.splitlines() if ln.startswith("- **training starts**"))
     assert "TARC-4 pinned vs PPO-7.5Hz +" in line and "TARC-4 pinned vs TARC-4 +" in line and "Reading: it " in line
+
+
+def test_the_started_at_hold_4_ablation_reads_its_own_transient():
+    recs = ([_record("TARC-4", "main", s, v, 85.0, 7.5) for s, v in enumerate((120.0, 121.0, 122.0, 123.0))]
+            + [_record("PPO-7.5Hz", "main", s, v, 85.0, 7.5) for s, v in enumerate((139.0, 140.0, 141.0, 142.0))]
+            + [_record("TARC-4 from hold 4", "ablation", s, v, 85.0, 7.5)
+               for s, v in enumerate((139.5, 140.2, 141.1, 138.8))])
+    (a,) = study_mod._ablations(recs, STUDIES["paper"])
+    assert a["method"] == "TARC-4 from hold 4" and a["config"]["init_hold"] == 4
+    assert "the early transient of the hold" in study_mod._ablation_reading(a, "eval_train_starts")
+    # its own holds are at 4 from the first iteration (the generated curve), the free TARC-4's from 3-6
+    line = study_mod._settle_line(a)[0]
+    assert "from PPO iteration 3-6 of 10" in line and "; TARC-4 from hold 4's from PPO iteration 1-1 of 10" in line

@@ -61,6 +61,30 @@ def test_short_training_improves_the_optimised_reward(tmp_path):
     assert curve[-1]["queries_per_1000_steps"] < 0.8 * curve[0]["queries_per_1000_steps"]
 
 
+def test_init_hold_starts_the_duration_head_there_and_changes_nothing_else():
+    from tarc_core.ppo import PPORunner
+    from tarc_core.ppo.runner import INIT_HOLD_PROB
+
+    def runner(**kw):
+        cfg = RCCarTrainConfig(num_envs=4, steps=1000, compile=False, **kw)
+        return cfg, PPORunner(make_env(cfg, gamma=make_ppo_config(cfg).gamma), make_ppo_config(cfg))
+
+    (cfg, started), (_, uniform) = runner(init_hold=4), runner()
+    assert cfg.label == "TARC-4 (starts at hold 4)" and make_ppo_config(cfg).init_hold == 4
+    obs = torch.randn(6, started.model_args["obs_dim"])
+    probs = started.policy._heads(obs)[2].exp()
+    assert torch.allclose(probs[:, 3], torch.full((6,), INIT_HOLD_PROB), atol=0.01)
+    assert torch.allclose(uniform.policy._heads(obs)[2].exp(), torch.full((6, 4), 0.25), atol=0.01)
+    # the same initial network but for the duration logits' bias (same seed): the action head starts alike
+    a, b = started.policy.state_dict(), uniform.policy.state_dict()
+    bias = next(k for k in a if k.startswith("actor.") and k.endswith(".bias") and a[k].numel() == 2 + 4)
+    assert all(torch.equal(a[k], b[k]) for k in a if k != bias) and torch.equal(a[bias][:2], b[bias][:2])
+    with pytest.raises(ValueError, match=r"init_hold \(3\) needs a duration head with that hold; the env allows holds "
+                                         r"1..1 \(a fixed hold"):
+        fixed = RCCarTrainConfig(variant="fixed", rate=10.0, num_envs=4, compile=False)
+        PPORunner(make_env(fixed, gamma=make_ppo_config(fixed).gamma), make_ppo_config(fixed, init_hold=3))
+
+
 def test_pinned_hold_keeps_tarcs_formulation_without_the_duration_head():
     cfg = RCCarTrainConfig(max_hold=4, pin_hold=True, num_envs=3, compile=False)
     env = make_env(cfg, gamma=0.9)

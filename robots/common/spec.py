@@ -63,7 +63,7 @@ class TrainConfig:
 class PPOVariantConfig(TrainConfig):
     """Base of a PPO robot's run config with the two variants of :data:`VARIANTS`: the shared checks,
     the fixed-rate hold and the paper-style label. The subclass is a dataclass with the fields
-    ``variant``, ``max_hold``, ``pin_hold``, ``cost``, ``budget``, ``lambda0``, ``dual_lr``, ``rate``, ``seed``,
+    ``variant``, ``max_hold``, ``pin_hold``, ``init_hold``, ``cost``, ``budget``, ``lambda0``, ``dual_lr``, ``rate``, ``seed``,
     ``steps`` and ``num_envs`` and sets ``RATES`` (fixed rate in Hz -> hold in control steps); its ``__post_init__`` calls
     :meth:`check_variant`."""
 
@@ -93,6 +93,11 @@ class PPOVariantConfig(TrainConfig):
             raise ValueError("--pin-hold applies to --variant tarc only (it pins TARC-i's hold at i)")
         if self.pin_hold and self.budget is not None:
             raise ValueError("--pin-hold fixes the query ratio, so --budget cannot apply (use --cost)")
+        if self.init_hold is not None and (self.variant != "tarc" or self.pin_hold):
+            raise ValueError("--init-hold applies to --variant tarc without --pin-hold only (it sets where the "
+                             "choice of hold starts)")
+        if self.init_hold is not None and not 1 <= self.init_hold <= self.max_hold:
+            raise ValueError(f"init-hold must be in 1..{self.max_hold} (--max-hold), got {self.init_hold!r}")
         if int(self.steps) < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps!r}")
         if int(self.num_envs) < 1:
@@ -115,11 +120,13 @@ class PPOVariantConfig(TrainConfig):
 
     @property
     def label(self) -> str:
-        """Paper-style method name: TARC-4, TARC-4 (K=0.6), TARC-4 (hold pinned), PPO-10Hz."""
+        """Paper-style method name: TARC-4, TARC-4 (K=0.6), TARC-4 (hold pinned), TARC-4 (starts at hold 4),
+        PPO-10Hz."""
         if self.variant == "fixed":
             return f"PPO-{self.rate:g}Hz"
+        start = f" (starts at hold {self.init_hold})" if self.init_hold is not None else ""
         return f"TARC-{self.max_hold}" + (f" (K={self.budget:g})" if self.budget is not None else
-                                          " (hold pinned)" if self.pin_hold else "")
+                                          " (hold pinned)" if self.pin_hold else "") + start
 
     def record(self) -> dict[str, Any]:
         return {**super().record(), "fixed_hold": self.fixed_hold}

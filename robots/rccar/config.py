@@ -51,6 +51,9 @@ class RCCarTrainConfig(PPOVariantConfig):
                             parse=int_at_least("max-hold", 1))
     pin_hold: bool = setting(False, "tarc variant: hold every decision for --max-hold steps (an ablation: TARC's "
                              "time feature, query cost and returns without the choice of hold)")
+    init_hold: int | None = setting(None, "tarc variant: start the hold head on this hold (probability 0.9) instead of "
+                                    "near-uniform (an ablation of the early hold transient)",
+                                    parse=int_at_least("init-hold", 1))
     cost: float = setting(0.1, "soft constraint: query cost c per decision (default: 0.1)",
                           parse=nonneg_float("cost"), group="constraint")
     budget: float | None = setting(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "
@@ -92,7 +95,7 @@ def make_ppo_config(cfg: RCCarTrainConfig, **overrides: Any) -> PPOConfig:
     (1024 x 32 / 2048) and its 32 minibatches: batch_size = num_envs / 2."""
     ppo = dict(num_envs=cfg.num_envs, total_env_steps=cfg.steps, seed=cfg.seed,
                cost=0.0 if cfg.variant == "fixed" else cfg.cost, budget=cfg.budget, dual_init=cfg.lambda0,
-               dual_lr=cfg.dual_lr, compile_update=cfg.compile)
+               dual_lr=cfg.dual_lr, init_hold=cfg.init_hold, compile_update=cfg.compile)
     if cfg.num_envs != PPOConfig.num_envs:  # keep the sequences per training step a multiple of the envs
         ppo["num_minibatches"] = max(1, min(PPOConfig.num_minibatches, cfg.num_envs))
         ppo["batch_size"] = max(1, cfg.num_envs * 16 // ppo["num_minibatches"])

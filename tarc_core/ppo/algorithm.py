@@ -57,6 +57,9 @@ class PPOConfig:
     critic_hidden: tuple[int, ...] = (128, 128, 128, 128)
     activation: str = "swish"
     init_noise_std: float = 0.6          # (ours) initial std of the Gaussian head
+    init_hold: int | None = None         # (ours) start the duration head on this hold with probability
+    #                                      INIT_HOLD_PROB (None: near-uniform, the paper's); an ablation of the
+    #                                      early hold transient
     asymmetric_critic: bool = False      # critic on the env's privileged observation
     compile_update: bool = False         # (ours) torch.compile the minibatch step (loss, backward, clip,
     #                                      Adam): faster on the CPU; rounding differs from eager (fused kernels)
@@ -94,6 +97,8 @@ class PPOConfig:
         for name in ("cost", "cost_warmup", "dual_init"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PPOConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.init_hold is not None and not (isinstance(self.init_hold, int) and self.init_hold >= 1):
+            raise ValueError(f"PPOConfig.init_hold must be an integer >= 1 or None, got {self.init_hold!r}")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"PPOConfig.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         if (self.batch_size * self.num_minibatches) % self.num_envs:

@@ -49,6 +49,9 @@ RESUME_FIELDS = ("total_env_steps", "compile_update", "checkpoint_interval", "de
 """``PPOConfig`` fields a resume may change (:meth:`PPORunner.from_checkpoint`)."""
 _MOVED_SEED_STRIDE = 1_000_003
 LOSS_KEYS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+INIT_HOLD_PROB = 0.9
+"""Probability of ``PPOConfig.init_hold`` at the start (TARC-4: mean hold 3.8, near where a uniform start
+arrives after its first ~10M RC-car env steps)."""
 _LOSS_INPUTS = ("obs", "critic_obs", "next_critic_obs", "u", "idx", "logp", "reward", "steps", "terminated",
                 "truncated")
 
@@ -100,9 +103,15 @@ class PPORunner:
             policy_hidden=list(cfg.policy_hidden), critic_hidden=list(cfg.critic_hidden),
             activation=cfg.activation, init_noise_std=cfg.init_noise_std,
             normalize_observations=cfg.normalize_observations)
+        holds = self.model_args["num_durations"]
+        if cfg.init_hold is not None and (holds == 1 or cfg.init_hold > holds):
+            raise ValueError(f"PPOConfig.init_hold ({cfg.init_hold}) needs a duration head with that hold; the env "
+                             f"allows holds 1..{holds}" + (" (a fixed hold: no duration head)" if holds == 1 else ""))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             self.policy = ActorCritic(**self.model_args).to(self.device)
+        if cfg.init_hold is not None:
+            self.policy.start_at_hold(cfg.init_hold, INIT_HOLD_PROB)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate)
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.dual = (DualAscent(cfg.budget, cfg.dual_lr, init=min(cfg.dual_init, cfg.dual_max), max_value=cfg.dual_max)
