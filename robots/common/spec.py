@@ -63,8 +63,8 @@ class TrainConfig:
 class PPOVariantConfig(TrainConfig):
     """Base of a PPO robot's run config with the two variants of :data:`VARIANTS`: the shared checks,
     the fixed-rate hold and the paper-style label. The subclass is a dataclass with the fields
-    ``variant``, ``max_hold``, ``pin_hold``, ``init_hold``, ``cost``, ``budget``, ``lambda0``, ``dual_lr``, ``rate``, ``seed``,
-    ``steps`` and ``num_envs`` and sets ``RATES`` (fixed rate in Hz -> hold in control steps); its ``__post_init__`` calls
+    ``variant``, ``max_hold``, ``pin_hold``, ``init_hold``, ``cost``, ``budget``, ``lambda0``, ``dual_lr``,
+    ``rate``, ``seed``, ``steps`` and ``num_envs`` and sets ``RATES`` (fixed rate in Hz -> hold in control steps); its ``__post_init__`` calls
     :meth:`check_variant`."""
 
     RATES: ClassVar[dict[float, float]]
