@@ -396,6 +396,8 @@ def _settle_line(a: dict[str, Any]) -> list[str]:
         if not st:
             return None
         its, steps = [x["iteration"] for x in st], [x["env_steps"] / 1e6 for x in st]
+        if len(st) == 1:
+            return f"from PPO iteration {its[0]} of {st[0]['iterations']} ({steps[0]:.1f}M env steps, 1 seed) on"
         return (f"from PPO iteration {min(its)}-{max(its)} of {st[0]['iterations']} ({min(steps):.1f}M-{max(steps):.1f}M "
                 f"env steps, {len(st)} seeds) on")
 
@@ -578,9 +580,9 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
         for key, st in a["sets"].items():
             for m, r in st["table"].items():
                 u, f = r["unpenalized_reward"], r["control_frequency_hz"]
+                band = f" [{fmt(u['ci'][0])}, {fmt(u['ci'][1])}]" if u and len(u["seeds"]) > 1 else ""
                 out.append(f"| {SET_NAMES[key]} | {m} | {len(u['seeds']) if u else 0} | "
-                           + (f"{fmt(u['mean'])} [{fmt(u['ci'][0])}, {fmt(u['ci'][1])}] | {fmt(f['mean'])} |" if u else
-                              "- | - |"))
+                           + (f"{fmt(u['mean'])}{band} | {fmt(f['mean'])} |" if u else "- | - |"))
         out.append("")
         for key, st in a["sets"].items():
             tests = []

@@ -125,7 +125,7 @@ def test_pinned_hold_ablation_gets_its_section_in_the_paper_note(tmp_path, monke
     summary = study_mod.aggregate(argparse.Namespace(study="paper", work=str(tmp_path / "work"), eval_episodes=100))
     md = (tmp_path / "rccar_paper_study.md").read_text()
     assert "## Ablation: TARC-4 pinned, against TARC-4 and PPO-7.5Hz" in md
-    (a,) = summary["ablations"]
+    a = next(x for x in summary["ablations"] if x["method"] == "TARC-4 pinned")
     pinned = a["sets"]["eval_train_starts"]["table"]["TARC-4 pinned"]["unpenalized_reward"]["seeds"]
     assert len(pinned) == 2 and f"| training starts | TARC-4 pinned | 2 | {sum(pinned) / 2:.2f} [" in md
     line = next(ln for ln in md.splitlines() if ln.startswith("- **training starts**"))
@@ -143,3 +143,5 @@ def test_the_started_at_hold_4_ablation_reads_its_own_transient():
     # its own holds are at 4 from the first iteration (the generated curve), the free TARC-4's from 3-6
     line = study_mod._settle_line(a)[0]
     assert "from PPO iteration 3-6 of 10" in line and "; TARC-4 from hold 4's from PPO iteration 1-1 of 10" in line
+    one = {**a, "settles": a["settles"][:1]}  # one seed: its iteration, no range
+    assert "; TARC-4 from hold 4's from PPO iteration 1 of 10 (1.0M env steps, 1 seed) on." in study_mod._settle_line(one)[0]
