@@ -31,8 +31,8 @@ from benchmarks.study import pyplot, save_figure, write_json
 
 SIGNALS = ("clip_fraction", "approx_kl", "entropy", "action_std", "mean_hold", "episode_return")
 PHASES = (("first quarter", 0.0, 0.25), ("second quarter", 0.25, 0.5), ("second half", 0.5, 1.0001))
-PLOTTED = ("TARC-4", "TARC-4 pinned", "PPO-7.5Hz")
-"""The ablation's three, drawn per seed in the plot (the table has every method asked for)."""
+PLOTTED = ("TARC-4", "TARC-4 pinned", "TARC-4 from hold 4", "PPO-7.5Hz")
+"""TARC-4, its two ablations and its fixed rate, drawn per seed in the plot (the table has every method asked for)."""
 STUDY = STUDIES["paper"]
 
 
@@ -132,7 +132,7 @@ def plot(d: dict[str, Any], path: Path) -> None:
         for j, r in enumerate(runs):
             for ax, (k, _) in zip(axes, keys):
                 ax.plot(r["env_steps"], r[k], color=f"C{i}", lw=1, alpha=0.8, label=m if j == 0 else None)
-    save_figure(fig, f"RC car, paper budget: PPO's signals per seed ({', '.join(PLOTTED)})", path,
+    save_figure(fig, "RC car, paper budget: PPO's signals per seed", path,
                 *((ax, "env steps", label) for ax, (_, label) in zip(axes, keys)))
 
 
