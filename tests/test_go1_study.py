@@ -2,6 +2,7 @@
 
 import argparse
 import json
+from pathlib import Path
 
 import pytest
 
@@ -264,8 +265,9 @@ def test_status_into_a_reader_that_stops_early_ends_quietly(tmp_path):
     import subprocess
     import sys
 
+    root = Path(study.__file__).resolve().parents[1]  # where `benchmarks` imports from
     child = subprocess.Popen([sys.executable, "-m", "benchmarks.go1_study", "status", "--work", str(tmp_path)],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=root)
     child.stdout.close()
     err = child.stderr.read().decode()
     assert child.wait(timeout=120) == 0 and "Traceback" not in err and "BrokenPipe" not in err, err
