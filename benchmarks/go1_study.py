@@ -125,13 +125,15 @@ def plan() -> list[Run]:
     kw = dict(MAIN)
     long = [Run(f"{m}_s{s}_{LONG_STEPS // 1_000_000}M", m, "long", s, {**kw[m], "seed": s}, LONG_STEPS, f"{m}_s{s}")
             for m, s in LONG]
-    budget_long = [Run(f"{b.name}_{LONG_STEPS // 1_000_000}M", b.method, "budget", 0, b.cfg, LONG_STEPS, b.name)
-                   for b in budget if b.cfg["budget"] in BUDGETS_LONG]
-    free = next(r for r in probe if r.cfg.get("cost") == 0.0)
-    budget_long.insert(1, Run(f"{free.name}_{LONG_STEPS // 1_000_000}M", free.method, "probe", 0, free.cfg, LONG_STEPS,
-                              free.name))
+
+    def on(r: Run) -> Run:  # trained on to LONG_STEPS from r's checkpoint
+        return Run(f"{r.name}_{LONG_STEPS // 1_000_000}M", r.method, r.group, 0, r.cfg, LONG_STEPS, r.name)
+
+    # the tight budgets trained on, with the free TARC-4 (c = 0) to the same length between them
+    tight = [on(b) for b in budget if b.cfg["budget"] in BUDGETS_LONG]
+    free = on(next(r for r in probe if r.cfg.get("cost") == 0.0))
     return (main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long + [r for s in WARM_SEEDS for r in warm_chain(s)]
-            + budget_long)
+            + [tight[0], free, *tight[1:]])
 
 
 def warm_chain(seed: int) -> list[Run]:

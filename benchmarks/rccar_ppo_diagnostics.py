@@ -20,13 +20,12 @@ their record count only where their logs are still on disk; the table says which
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from benchmarks.rccar_study import STUDIES
+from benchmarks.rccar_study import STUDIES, load_records
 from benchmarks.study import pyplot, save_figure, write_json
 
 SIGNALS = ("clip_fraction", "approx_kl", "entropy", "action_std", "mean_hold", "episode_return")
@@ -74,8 +73,8 @@ def phase_means(curve: list[dict[str, float]]) -> dict[str, dict[str, float]]:
     return out
 
 
-def diagnose(methods: tuple[str, ...], work: Path) -> dict[str, Any]:
-    recs = [json.loads(p.read_text()) for p in sorted(STUDY.runs.glob("*.json"))]
+def diagnose(recs: list[dict[str, Any]], methods: tuple[str, ...], work: Path) -> dict[str, Any]:
+    """Per method of ``methods``: its seeds with the signals, their sources, phase means and curves."""
     out: dict[str, Any] = {"methods": {}, "curves": {}}
     for m in methods:
         found = []
@@ -144,11 +143,12 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     methods = (tuple(m for m in args.methods.split(",") if m) if args.methods else
                tuple(m for m, _ in STUDY.methods) + tuple(a.method for a in STUDY.ablations))
-    known = {r["method"] for r in (json.loads(f.read_text()) for f in STUDY.runs.glob("*.json"))}
+    recs = load_records(STUDY)
+    known = {r["method"] for r in recs}
     bad = [m for m in methods if m not in known] if args.methods else []
     if bad:
         p.error(f"--methods: unknown {', '.join(map(repr, bad))}; the study has {', '.join(sorted(known))}")
-    d = diagnose(methods, Path(args.work).expanduser())
+    d = diagnose(recs, methods, Path(args.work).expanduser())
     if not d["methods"]:
         raise SystemExit(f"rccar_ppo_diagnostics: no run of {', '.join(methods)} has the signals in its record or a "
                          f"log under {Path(args.work).expanduser() / STUDY.work_subdir}")

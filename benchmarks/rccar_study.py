@@ -252,7 +252,8 @@ def run_all(args) -> None:
 
 # --- aggregation --------------------------------------------------------------------------------------
 
-def _load(study: Study) -> list[dict[str, Any]]:
+def load_records(study: Study) -> list[dict[str, Any]]:
+    """Every committed run record of ``study``, by file name."""
     return [json.loads(p.read_text()) for p in sorted(study.runs.glob("*.json"))]
 
 
@@ -294,7 +295,7 @@ def aggregate(args) -> dict[str, Any]:
     import numpy as np
 
     study = STUDIES[args.study]
-    recs = _load(study)
+    recs = load_records(study)
     if not recs:
         raise SystemExit(f"rccar_study: no run results in {study.runs}; run `python -m benchmarks.rccar_study run "
                          f"--study {study.name}` first")

@@ -316,15 +316,15 @@ def plot_budget_traces(curves: dict[str, tuple[float, list[list[dict[str, Any]]]
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4))
     for i, (label, (k, histories)) in enumerate(curves.items()):
         color = f"C{i}"
+        name = f"{label} ({len(histories)} seeds)" if len(histories) > 1 else label  # on the first seed's line only
         for j, curve in enumerate(histories):
-            x, name = [c["env_steps"] for c in curve], (f"{label} ({len(histories)} seeds)" if len(histories) > 1
-                                                        else label) if j == 0 else None
-            a0.plot(x, [c["query_ratio"] for c in curve], color=color, lw=1.2, label=name)
-            a1.plot(x, [c["cost"] for c in curve], color=color, lw=1.2, label=name)
+            x = [c["env_steps"] for c in curve]
+            a0.plot(x, [c["query_ratio"] for c in curve], color=color, lw=1.2, label=name if j == 0 else None)
+            a1.plot(x, [c["cost"] for c in curve], color=color, lw=1.2, label=name if j == 0 else None)
         a0.axhline(k, color=color, ls="--", lw=1)
         a0.axhspan(0.95 * k, 1.05 * k, color=color, alpha=0.08)
     save_figure(fig, title, path, (a0, "env steps", "discounted query ratio (dashed: K, band +-5%)"),
-          (a1, "env steps", "lambda (query cost)"))
+                (a1, "env steps", "lambda (query cost)"))
 
 
 def plot_budget(rows: list[dict[str, Any]], rewards: Sequence[tuple[str, str]], reference: tuple[str, Any] | None,
