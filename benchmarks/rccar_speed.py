@@ -4,6 +4,7 @@
     python -m benchmarks.rccar_speed ppo --from-study          # wall-clock figures from the study's runs
     python -m benchmarks.rccar_speed ppo --minutes 15          # or train PPO-30Hz and TARC-4 here
     python -m benchmarks.rccar_speed vs-jax --jax-python J --checkout C   # PPO throughput, ours vs the authors'
+    python -m benchmarks.rccar_speed profile                   # where a training step's time goes
 
 ``sim`` steps ``RCCarVecEnv`` (dynamics, reward, delay line, observation, auto-reset) with random
 actions and reports env steps per second, the eager and the ``torch.compile`` step side by side.
@@ -17,7 +18,10 @@ unroll 10, 4 passes), splits our time into rollout and update, and times the upd
 alone at the same shapes and threads (``gemm_floor``: the most any fp32 implementation of this update can
 reach on these cores, rollout excluded). The authors' half needs a local
 checkout of their code and a Python with JAX and Brax (``benchmarks/rccar_speed_jax.py`` runs there);
-without them it is skipped with a message and only our numbers are written.
+without them it is skipped with a message and only our numbers are written. ``profile`` splits one
+training step of each of those configurations into its parts (simulator, policy sampling, wrapper; matrix
+products, activations, the other fused kernels, copies, framework) and draws them against the authors'
+time from the last ``vs-jax`` run (``rccar_speed_profile_<threads>t.png``).
 Results go to ``benchmarks/results/rccar_speed.json``.
 """
 
@@ -166,8 +170,9 @@ def ppo_here(minutes: float, envs: int, work: Path, which: str = "both", chunk: 
 VS_JAX_CONFIGS = (("tarc4", 256), ("ppo30", 256), ("tarc4", 2048), ("ppo30", 2048))
 
 
-def ours_decisions_per_s(variant: str, envs: int, steps: int, threads: int) -> dict[str, Any]:
-    """Our PPO (the ``tarc rccar train`` path) for ``steps`` training steps after one warm-up step."""
+def _our_runner(variant: str, envs: int, threads: int):
+    """Our PPO runner as ``tarc rccar train`` builds it (compiled simulator and update, seed 0), on ``threads``
+    threads."""
     from robots.rccar import SPEC
     from robots.rccar.config import RCCarTrainConfig
     from tarc_core.ppo import PPORunner
@@ -176,22 +181,28 @@ def ours_decisions_per_s(variant: str, envs: int, steps: int, threads: int) -> d
     kw = dict(variant="tarc", max_hold=4) if variant == "tarc4" else dict(variant="fixed", rate=30.0)
     cfg = RCCarTrainConfig(num_envs=envs, compile=True, seed=0, **kw)
     ppo = SPEC.ppo_config(cfg)
-    runner = PPORunner(SPEC.make_env(cfg, gamma=ppo.gamma), ppo, progress=False)
+    return PPORunner(SPEC.make_env(cfg, gamma=ppo.gamma), ppo, progress=False)
+
+
+def _timed(split: dict[str, float], name: str, fn):
+    """``fn`` adding its wall-clock seconds to ``split[name]`` at every call."""
+    def wrapper(*a, **kw):
+        t = time.perf_counter()
+        out = fn(*a, **kw)
+        split[name] = split.get(name, 0.0) + time.perf_counter() - t
+        return out
+    return wrapper
+
+
+def ours_decisions_per_s(variant: str, envs: int, steps: int, threads: int) -> dict[str, Any]:
+    """Our PPO (the ``tarc rccar train`` path) for ``steps`` training steps after one warm-up step."""
+    runner = _our_runner(variant, envs, threads)
+    ppo = runner.cfg
     split = {"rollout": 0.0, "update": 0.0}
-    rollout, update = runner._rollout, runner._update
-
-    def timed(name, fn):
-        def wrapper(*a):
-            t = time.perf_counter()
-            out = fn(*a)
-            split[name] += time.perf_counter() - t
-            return out
-        return wrapper
-
     t = time.perf_counter()
     runner.learn(1)  # warm-up: compiles the simulator step for this batch size
     warm = time.perf_counter() - t
-    runner._rollout, runner._update = timed("rollout", rollout), timed("update", update)
+    runner._rollout, runner._update = _timed(split, "rollout", runner._rollout), _timed(split, "update", runner._update)
     ticks0, t = runner.env_steps, time.perf_counter()
     for _ in range(steps):
         runner.learn(runner.env_steps + 1)
@@ -239,6 +250,131 @@ def gemm_floor(variant: str, envs: int, threads: int, repeats: int = 3) -> dict[
         best = min(best, time.perf_counter() - t)
     return {"seconds": best, "gflop": flops * steps / 1e9, "gflop_per_s": flops * steps / 1e9 / best,
             "decisions_per_s": ppo.decisions_per_training_step / best}
+
+
+GEMM_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+COPY_OPS = ("aten::index", "aten::copy_", "aten::cat", "aten::_to_copy", "aten::clone", "aten::stack")
+UPDATE_PARTS = (  # (part, does a profiler event of this name belong to it); the first match wins
+    ("matrix products", lambda name: name in GEMM_OPS),
+    ("swish activations", lambda name: "silu" in name or "sigmoid" in name),
+    ("loss, GAE, clip, Adam", lambda name: name.startswith("graph_")),
+    ("gathers and copies", lambda name: name in COPY_OPS),
+    ("framework and Python", lambda name: True),
+)
+"""How :func:`profile_training_step` splits the compiled update: Inductor's fused kernels are named
+``graph_<n>_cpp_fused_<ops>`` with kernel profiling on, so the activations' kernels are told apart from the
+rest (the loss, the GAE recomputed in every minibatch, the gradient-norm clip and Adam); what matches nothing
+(Dynamo's guards, the graphs' Python wrappers, small ATen calls) is the framework's."""
+
+
+def profile_training_step(variant: str, envs: int, threads: int) -> dict[str, Any]:
+    """Where one training step's time goes: the rollout split into the simulator (``env.step`` of the car
+    batch: dynamics, reward, delay line, observations, resets), the policy's sampling and the rest (the
+    time-adaptive wrapper's hold bookkeeping, storage, Python); the update split by :data:`UPDATE_PARTS` from
+    ``torch.profiler``'s self times, scaled to the update's unprofiled wall-clock. ``gae_s`` times the
+    semi-Markov GAE alone, compiled at one minibatch's shapes, for all minibatches of the step (it is part
+    of the fused kernels)."""
+    import torch._inductor.config as inductor_config
+    from torch.profiler import ProfilerActivity, profile
+
+    from tarc_core.smdp import gae
+
+    with inductor_config.patch({"cpp.enable_kernel_profile": True}):  # names each fused kernel in the profile
+        runner = _our_runner(variant, envs, threads)
+        cfg = runner.cfg
+        runner.learn(1)  # warm-up: compiles the simulator and the update for these shapes
+        rollout_parts: dict[str, float] = {}
+        sim, policy = runner.env.env, runner.policy
+        step, sample = sim.step, policy.sample
+        sim.step, policy.sample = _timed(rollout_parts, "simulator", step), _timed(rollout_parts, "policy sampling", sample)
+        t = time.perf_counter()
+        storage = runner._rollout(runner.cost)
+        rollout_s = time.perf_counter() - t
+        sim.step, policy.sample = step, sample
+        rollout_parts["wrapper, storage, Python"] = rollout_s - sum(rollout_parts.values())
+        state = {k: v.clone() for k, v in runner.policy.state_dict().items()}
+        opt_state = runner.optimizer.state_dict()
+        t = time.perf_counter()
+        runner._update(storage)
+        update_s = time.perf_counter() - t
+        runner.policy.load_state_dict(state)
+        runner.optimizer.load_state_dict(opt_state)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            runner._update(storage)
+        self_us = {part: 0.0 for part, _ in UPDATE_PARTS}
+        for event in prof.key_averages():
+            part = next(p for p, belongs in UPDATE_PARTS if belongs(event.key))
+            self_us[part] += event.self_cpu_time_total
+        total_us = sum(self_us.values())
+        update_parts = {part: update_s * us / total_us for part, us in self_us.items()}
+        mb = next(storage.minibatches(cfg.num_minibatches, cfg.batch_size, torch.Generator().manual_seed(0),
+                                      runner.device))
+        values = runner.policy.value(mb["critic_obs"]).detach()
+        args = (mb["reward"], values, values, mb["steps"], mb["terminated"], mb["truncated"], cfg.gamma, cfg.gae_lambda)
+        compiled_gae = torch.compile(gae, dynamic=False, options={"cpp.threads": threads})
+        compiled_gae(*args)
+        n = cfg.num_minibatches * cfg.num_updates_per_batch
+        t = time.perf_counter()
+        for _ in range(n):
+            compiled_gae(*args)
+        gae_s = time.perf_counter() - t
+    decisions = cfg.decisions_per_training_step
+    return {"variant": variant, "envs": envs, "threads": threads, "decisions": decisions,
+            "env_steps": int(storage.data["steps"].sum()), "rollout_s": rollout_s, "update_s": update_s,
+            "rollout_parts_s": rollout_parts, "update_parts_s": update_parts, "gae_s": gae_s,
+            "ms_per_1000_decisions": 1e6 * (rollout_s + update_s) / decisions}
+
+
+def profile(threads: int, configs=VS_JAX_CONFIGS) -> dict[str, Any]:
+    """:func:`profile_training_step` for each ``(variant, cars)`` of ``configs``, with the authors' decisions/s
+    from the last ``vs-jax`` run in the results file where it has them (for the figure's reference lines)."""
+    previous = json.loads(OUT.read_text()).get("ppo_vs_jax", {}) if OUT.exists() else {}
+    out: dict[str, Any] = {"threads": threads, "load_average_before": os.getloadavg(), "configs": {}}
+    for variant, envs in configs:
+        key = f"{variant}_{envs}"
+        row = profile_training_step(variant, envs, threads)
+        theirs = previous.get("configs", {}).get(key, {}).get("theirs")
+        if theirs:
+            row["theirs_ms_per_1000_decisions"] = 1e6 / theirs["decisions_per_s"]
+        out["configs"][key] = row
+        parts = {**row["rollout_parts_s"], **row["update_parts_s"]}
+        total = row["rollout_s"] + row["update_s"]
+        print(f"{key} ({threads} thread{'s' if threads > 1 else ''}): {row['ms_per_1000_decisions']:.1f} ms per 1000 "
+              "decisions; " + ", ".join(f"{k} {100 * v / total:.0f}%" for k, v in parts.items())
+              + f"; GAE alone {100 * row['gae_s'] / total:.1f}%", flush=True)
+    out["load_average_after"] = os.getloadavg()
+    return out
+
+
+def plot_profile(res: dict[str, Any], path: Path) -> None:
+    """Stacked bars, one per configuration: milliseconds per 1000 decisions by part, the authors' time and
+    two thirds of it (the 1.5x target) marked where known."""
+    from benchmarks.study import pyplot, save_figure
+
+    plt = pyplot()
+    rows = list(res["configs"].items())
+    parts = list(rows[0][1]["rollout_parts_s"]) + list(rows[0][1]["update_parts_s"])
+    colors = plt.get_cmap("tab10").colors
+    fig, ax = plt.subplots(figsize=(9, 0.9 * len(rows) + 1.8))
+    for y, (key, row) in enumerate(rows):
+        left = 0.0
+        seconds = {**row["rollout_parts_s"], **row["update_parts_s"]}
+        for j, part in enumerate(parts):
+            width = 1e6 * seconds[part] / row["decisions"]
+            ax.barh(y, width, left=left, color=colors[j % len(colors)], label=part if y == 0 else None)
+            left += width
+        if "theirs_ms_per_1000_decisions" in row:
+            theirs = row["theirs_ms_per_1000_decisions"]
+            ax.plot([theirs] * 2, [y - 0.45, y + 0.45], color="k", lw=2, label="authors' JAX" if y == 0 else None)
+            ax.plot([theirs / 1.5] * 2, [y - 0.45, y + 0.45], color="k", lw=2, ls=":",
+                    label="1.5x faster than theirs" if y == 0 else None)
+    longest = max(1e6 * (row["rollout_s"] + row["update_s"]) / row["decisions"] for _, row in rows)
+    ax.set_xlim(0, 1.45 * longest)  # room on the right for the legend
+    ax.set_yticks(range(len(rows)), [k.replace("_", ", ") + " cars" for k, _ in rows])
+    ax.invert_yaxis()
+    threads = res["threads"]
+    save_figure(fig, f"Where a PPO training step's time goes ({threads} thread{'s' if threads > 1 else ''})", path,
+                (ax, "ms per 1000 decisions (rollout parts, then update parts)", ""))
 
 
 def theirs_decisions_per_s(jax_python: str, checkout: str, variant: str, envs: int, steps: int,
@@ -322,7 +458,22 @@ def main(argv: list[str] | None = None) -> None:
     v.add_argument("--threads", type=int, default=2, help="cores both sides are pinned to (default: 2)")
     v.add_argument("--our-threads", type=int, default=None,
                    help="torch threads of our half on those cores (default: --threads)")
+    f = sub.add_parser("profile", help="where a PPO training step's time goes, per configuration (and a figure)")
+    f.add_argument("--threads", type=int, default=1, help="torch threads (default: 1, as the studies train)")
+    f.add_argument("--configs", default=",".join(f"{v}_{n}" for v, n in VS_JAX_CONFIGS),
+                   help="comma-separated VARIANT_CARS (default: all four)")
     args = p.parse_args(argv)
+    if args.cmd == "profile":
+        if args.threads < 1:
+            p.error(f"--threads must be >= 1, got {args.threads}")
+        known = {f"{v}_{n}": (v, n) for v, n in VS_JAX_CONFIGS}
+        bad = [c for c in args.configs.split(",") if c not in known]
+        if bad:
+            p.error(f"--configs: unknown {', '.join(bad)}; allowed: {', '.join(known)}")
+        res = profile(args.threads, [known[c] for c in args.configs.split(",")])
+        _merge(f"profile_{args.threads}_thread{'s' if args.threads > 1 else ''}", res)
+        plot_profile(res, RESULTS / f"rccar_speed_profile_{args.threads}t.png")
+        return
     if args.cmd == "vs-jax":
         if args.steps < 1 or args.rounds < 1 or args.threads < 1:
             p.error("--steps, --rounds and --threads must be >= 1")

@@ -1,0 +1,35 @@
+"""``benchmarks.rccar_speed profile``: where a real (compiled) PPO training step's time goes."""
+
+import json
+
+import pytest
+
+import benchmarks.rccar_speed as speed
+
+
+def test_update_parts_classify_profiler_names():
+    part = lambda name: next(p for p, belongs in speed.UPDATE_PARTS if belongs(name))  # noqa: E731
+    assert part("aten::addmm") == "matrix products"
+    assert part("graph_6_cpp_fused_silu_view_5") == "swish activations"
+    assert part("graph_6_cpp_fused_add_fill_mul_sigmoid_sub_view_13") == "swish activations"  # its backward
+    assert part("graph_6_cpp_fused__softmax__to_copy_abs_add") == "loss, GAE, clip, Adam"
+    assert part("aten::index") == "gathers and copies"
+    assert part("TorchDynamo Cache Lookup") == "framework and Python"
+
+
+@pytest.mark.slow
+def test_profile_splits_a_compiled_training_step_and_draws_it(tmp_path, monkeypatch):
+    monkeypatch.setattr(speed, "OUT", tmp_path / "rccar_speed.json")  # no authors' numbers: no reference lines
+    res = speed.profile(threads=1, configs=(("tarc4", 16),))
+    row = res["configs"]["tarc4_16"]
+    assert set(row["rollout_parts_s"]) == {"simulator", "policy sampling", "wrapper, storage, Python"}
+    assert sum(row["rollout_parts_s"].values()) == pytest.approx(row["rollout_s"])
+    assert set(row["update_parts_s"]) == {p for p, _ in speed.UPDATE_PARTS}
+    assert sum(row["update_parts_s"].values()) == pytest.approx(row["update_s"])
+    assert row["update_parts_s"]["matrix products"] > 0 and row["update_parts_s"]["swish activations"] > 0
+    assert row["rollout_parts_s"]["simulator"] > 0 and 0 < row["gae_s"] < row["update_s"]
+    assert row["decisions"] == 16 * 16 * 10 and row["env_steps"] >= row["decisions"]  # 16 cars: 16 x 16 sequences
+    assert "theirs_ms_per_1000_decisions" not in row
+    json.dumps(res)  # the results file takes it as is
+    speed.plot_profile(res, tmp_path / "profile.png")
+    assert (tmp_path / "profile.png").stat().st_size > 10_000
