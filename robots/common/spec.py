@@ -60,14 +60,25 @@ class TrainConfig:
         return {**self.to_dict(), "label": self.label}
 
 
+@dataclass
 class PPOVariantConfig(TrainConfig):
-    """Base of a PPO robot's run config with the two variants of :data:`VARIANTS`: the shared checks,
-    the fixed-rate hold and the paper-style label. The subclass is a dataclass with the fields
-    ``variant``, ``max_hold``, ``pin_hold``, ``init_hold``, ``cost``, ``budget``, ``lambda0``, ``dual_lr``,
-    ``rate``, ``seed``, ``steps`` and ``num_envs`` and sets ``RATES`` (fixed rate in Hz -> hold in control steps); its ``__post_init__`` calls
-    :meth:`check_variant`."""
+    """Base of a PPO robot's run config with the two variants of :data:`VARIANTS`: the TARC settings every
+    robot has (its first fields, so its first flags), the shared checks, the fixed-rate hold and the
+    paper-style label. The subclass is a dataclass that adds the fields ``cost``, ``budget``, ``lambda0``,
+    ``dual_lr``, ``rate``, ``seed``, ``steps`` and ``num_envs`` with its own defaults and sets ``RATES``
+    (fixed rate in Hz -> hold in control steps); its ``__post_init__`` calls :meth:`check_variant`."""
 
     RATES: ClassVar[dict[float, float]]
+
+    variant: str = setting("tarc", "tarc: time-adaptive (action + hold); fixed: PPO at --rate (default: tarc)",
+                           choices=VARIANTS)
+    max_hold: int = setting(4, "TARC-i: largest hold i, in control steps; the paper uses 4, 5, 10 (default: 4)",
+                            parse=int_at_least("max-hold", 1))
+    pin_hold: bool = setting(False, "tarc variant: hold every decision for --max-hold steps (an ablation: TARC's "
+                             "time feature, query cost and returns without the choice of hold)")
+    init_hold: int | None = setting(None, "tarc variant: start the hold head on this hold (probability 0.9) instead of "
+                                    "near-uniform (an ablation of the early hold transient)",
+                                    parse=int_at_least("init-hold", 1))
 
     def check_variant(self) -> None:
         """One-line ``ValueError`` for a bad shared setting; then normalises their types."""

@@ -85,15 +85,6 @@ class Go1TrainConfig(PPOVariantConfig):
     RATES: ClassVar[dict[float, float]] = RATES
     RESUME_OVERRIDES: ClassVar[tuple[str, ...]] = ("steps", "compile", "nthread", "device")
 
-    variant: str = setting("tarc", "tarc: time-adaptive (action + hold); fixed: PPO at --rate (default: tarc)",
-                           choices=VARIANTS)
-    max_hold: int = setting(4, "TARC-i: largest hold i in 50 Hz steps; the paper uses 4, 5, 10 (default: 4)",
-                            parse=int_at_least("max-hold", 1))
-    pin_hold: bool = setting(False, "tarc variant: hold every decision for --max-hold steps (an ablation: TARC's "
-                             "time feature, query cost and returns without the choice of hold)")
-    init_hold: int | None = setting(None, "tarc variant: start the hold head on this hold (probability 0.9) instead of "
-                                    "near-uniform (an ablation of the early hold transient)",
-                                    parse=int_at_least("init-hold", 1))
     cost: float = setting(0.005, "soft constraint: query cost c per decision (default: the paper's 0.005)",
                           parse=nonneg_float("cost"), group="constraint")
     cost_warmup: int = setting(0, "soft constraint: env steps over which c ramps linearly from 0 (ours; default: 0, "

@@ -45,15 +45,6 @@ class RCCarTrainConfig(PPOVariantConfig):
     RATES: ClassVar[dict[float, float]] = RATES
     RESUME_OVERRIDES: ClassVar[tuple[str, ...]] = ("steps", "compile")
 
-    variant: str = setting("tarc", "tarc: time-adaptive (action + hold); fixed: PPO at --rate (default: tarc)",
-                           choices=VARIANTS)
-    max_hold: int = setting(4, "TARC-i: largest hold i; the paper uses 4, 5, 10 (default: 4)",
-                            parse=int_at_least("max-hold", 1))
-    pin_hold: bool = setting(False, "tarc variant: hold every decision for --max-hold steps (an ablation: TARC's "
-                             "time feature, query cost and returns without the choice of hold)")
-    init_hold: int | None = setting(None, "tarc variant: start the hold head on this hold (probability 0.9) instead of "
-                                    "near-uniform (an ablation of the early hold transient)",
-                                    parse=int_at_least("init-hold", 1))
     cost: float = setting(0.1, "soft constraint: query cost c per decision (default: 0.1)",
                           parse=nonneg_float("cost"), group="constraint")
     budget: float | None = setting(None, "hard constraint: discounted query ratio K in (0, 1], c tuned by dual "
