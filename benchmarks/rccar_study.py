@@ -103,11 +103,20 @@ ABLATIONS = (Ablation("TARC-4-pinned", "TARC-4 pinned", dict(variant="tarc", max
                       "the early transient of the hold (from near-uniform to 4 while the query cost outweighs the task "
                       "reward, with PPO's joint ratio clipped more often) is what costs the reward",
                       "starting the hold where TARC-4 ends does not recover the reward: the early transient is not the "
-                      "cause"))
+                      "cause"),
+             Ablation("TARC-4-ownhold", "TARC-4, own hold network", dict(variant="tarc", max_hold=4, separate_hold_net=True),
+                      "TARC-4", "PPO-7.5Hz",
+                      "is TARC-4 whose duration head has its own network of the policy's sizes instead of sharing the "
+                      "action head's trunk (`--separate-hold-net`), so the hold's surrogate and entropy gradients never "
+                      "reach the action's features",
+                      "the shared trunk is what costs the reward: the hold's gradients disturb the action's features",
+                      "separate networks do not recover the reward: the cost lies in sampling the hold (or its entropy "
+                      "term), not in features shared with the action"))
 """TARC-4 settles at 7.5 Hz, always its longest hold, yet trails PPO-7.5Hz at that rate. Pinned at 4: if it scores
 like PPO-7.5Hz, learning the hold costs the reward; if like TARC-4, the rest of the formulation does (the time
 feature, the query cost). Started at hold 4: whether the cost is the hold's early transient (its first ~10M env
-steps, while c dominates the reward) rather than choosing a hold at all."""
+steps, while c dominates the reward) rather than choosing a hold at all. Own hold network: whether the cost is the
+hold head's gradients in the trunk it shares with the action head."""
 MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
            "TARC-9": "PPO-7.5Hz"}
 """Matched fixed rates: the paper pairs TARC-4 with 10 Hz and TARC-5 with 7.5 Hz (appendix C); TARC-10

@@ -17,19 +17,20 @@ from tarc_core.ppo.checkpoint import FORMAT, save_checkpoint
 PAPER_HIDDEN = (512, 256, 128)
 
 
-def _trained_like_checkpoint(tmp_path, num_durations: int, time_feature: bool):
+def _trained_like_checkpoint(tmp_path, num_durations: int, time_feature: bool, separate_hold_net: bool = False):
     """A Go1-sized ActorCritic with fitted normaliser statistics and a spread of holds, written with
     the PPO checkpoint writer and read back with load_policy (as `tarc go1 export` does)."""
     obs_dim = ACTOR_OBS_DIM + int(time_feature)
     args = dict(obs_dim=obs_dim, action_dim=12, num_durations=num_durations, critic_obs_dim=CRITIC_OBS_DIM + 1,
                 policy_hidden=list(PAPER_HIDDEN), critic_hidden=list(PAPER_HIDDEN), activation="swish",
-                init_noise_std=0.6, normalize_observations=True)
+                init_noise_std=0.6, normalize_observations=True, separate_hold_net=separate_hold_net)
     torch.manual_seed(num_durations)
     policy = ActorCritic(**args)
     g = torch.Generator().manual_seed(1)
     policy.obs_norm.update(3.0 * torch.randn(4096, obs_dim, generator=g) + torch.randn(obs_dim, generator=g))
     with torch.no_grad():  # undo the small last-layer init: actions beyond [-1, 1] and varied holds
-        policy.actor[-1].weight.mul_(2000.0)
+        for net in (policy.actor, policy.hold_net) if separate_hold_net else (policy.actor,):
+            net[-1].weight.mul_(2000.0)
     state = {"format": FORMAT, "config": {"num_envs": 8, "batch_size": 8, "num_minibatches": 1},
              "model_args": args, "policy": policy.state_dict()}
     path = save_checkpoint(state, tmp_path / "checkpoint.pt")
@@ -37,9 +38,11 @@ def _trained_like_checkpoint(tmp_path, num_durations: int, time_feature: bool):
     return loaded
 
 
-@pytest.mark.parametrize("num_durations,time_feature", [(4, True), (1, False)], ids=["tarc4", "fixed-rate"])
-def test_onnx_matches_torch_act(tmp_path, num_durations, time_feature):
-    policy = _trained_like_checkpoint(tmp_path, num_durations, time_feature)
+@pytest.mark.parametrize("num_durations,time_feature,separate", [(4, True, False), (1, False, False), (4, True, True)],
+                         ids=["tarc4", "fixed-rate", "tarc4-own-hold-network"])
+def test_onnx_matches_torch_act(tmp_path, num_durations, time_feature, separate):
+    policy = _trained_like_checkpoint(tmp_path, num_durations, time_feature, separate)
+    assert (policy.hold_net is not None) == separate
     path = export_onnx(policy, tmp_path / "policy.onnx", {"label": "test", "max_hold": num_durations})
     model = onnx.load(str(path))
     assert {p.key: p.value for p in model.metadata_props} == {"label": '"test"', "max_hold": str(num_durations)}

@@ -148,6 +148,7 @@ def test_resume_is_exact_and_the_learner_device_option_is_neutral(tmp_path):
     (["--variant", "fixed", "--budget", "0.5"], "--budget applies to --variant tarc only"),
     (["--variant", "fixed", "--pin-hold"], "--pin-hold applies to --variant tarc only"),
     (["--variant", "fixed", "--init-hold", "2"], "--init-hold applies to --variant tarc without --pin-hold only"),
+    (["--variant", "fixed", "--separate-hold-net"], "--separate-hold-net applies to --variant tarc with a choice"),
     (["--envs", "0"], "envs must be an integer >= 1, got 0"),
     (["--physics-threads", "0"], "physics-threads must be an integer >= 1, got 0"),
     (["--device", "gpu0"], "device must be a torch device such as cpu, cuda or cuda:1, got 'gpu0'"),

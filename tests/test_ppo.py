@@ -115,6 +115,46 @@ def test_joint_log_prob_and_entropy_of_both_heads():
     assert torch.all(fixed.act(obs)[1] == 1)
 
 
+def test_separate_hold_net_keeps_the_holds_gradients_out_of_the_action_trunk():
+    torch.manual_seed(0)
+    obs, idx = torch.randn(7, 3), torch.randint(0, 4, (7,))
+    shared = ActorCritic(obs_dim=3, action_dim=2, num_durations=4, policy_hidden=(8,), critic_hidden=(8,))
+    own = ActorCritic(obs_dim=3, action_dim=2, num_durations=4, policy_hidden=(8,), critic_hidden=(8,),
+                      separate_hold_net=True)
+    assert own.actor[-1].out_features == 2 and own.hold_net[-1].out_features == 4
+    for ac, reaches_trunk in ((shared, True), (own, False)):
+        ac._heads(obs)[2].gather(-1, idx.unsqueeze(-1)).sum().backward()  # the hold's log-probability alone
+        grad = ac.actor[0].weight.grad
+        assert (grad is not None and bool(grad.abs().sum() > 0)) == reaches_trunk
+    assert own.hold_net[0].weight.grad.abs().sum() > 0
+    # the same log-probability, entropy and deployment paths as the shared head
+    u, i, logp = own.sample(obs, torch.Generator().manual_seed(0))
+    lp, ent = own.evaluate(obs, u, i)
+    cat = Categorical(logits=own.hold_net(own.obs_norm(obs)))
+    torch.testing.assert_close(lp, Normal(own.actor(own.obs_norm(obs)), own.log_std.exp()).log_prob(u).sum(-1)
+                               + cat.log_prob(i))
+    torch.testing.assert_close(ent, Normal(torch.zeros(2), own.log_std.exp()).entropy().sum() + cat.entropy())
+    own.start_at_hold(4, 0.9)
+    assert torch.allclose(own._heads(obs)[2].exp()[:, 3], torch.full((7,), 0.9), atol=0.01)
+    with pytest.raises(ValueError, match="separate_hold_net needs a duration head"):
+        ActorCritic(obs_dim=3, action_dim=2, num_durations=1, separate_hold_net=True)
+
+
+def test_checkpoints_from_before_the_separate_hold_net_resume(tmp_path):
+    cfg = _small_cfg(checkpoint_interval=0)
+    PPORunner(_env(cfg), cfg, out_dir=tmp_path, progress=False).learn(1)
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    del state["model_args"]["separate_hold_net"]  # as written before the option existed
+    del state["config"]["separate_hold_net"]
+    torch.save(state, tmp_path / "checkpoint.pt")
+    resumed = PPORunner.from_checkpoint(tmp_path, _env(cfg), progress=False)
+    assert resumed.iteration == 1 and resumed.policy.hold_net is None
+    policy, _ = load_policy(tmp_path)
+    assert policy.hold_net is None
+    with pytest.raises(ValueError, match="separate_hold_net needs a duration head"):
+        PPORunner(_env(cfg, fixed_hold=2), _small_cfg(separate_hold_net=True))
+
+
 def test_dual_ascent_sets_the_cost_of_the_next_batch():
     cfg = _small_cfg(budget=0.1, cost=0.3, dual_lr=0.5)  # the soft cost plays no part with a budget
     env = _env(cfg, max_hold=4)

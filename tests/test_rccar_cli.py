@@ -28,6 +28,8 @@ from robots.cli import main
         (["--init-hold", "5"], "init-hold must be in 1..4 (--max-hold), got 5"),
         (["--init-hold", "0"], "init-hold must be an integer >= 1, got 0"),
         (["--pin-hold", "--init-hold", "4"], "--init-hold applies to --variant tarc without --pin-hold only"),
+        (["--pin-hold", "--separate-hold-net"], "--separate-hold-net applies to --variant tarc with a choice of hold"),
+        (["--max-hold", "1", "--separate-hold-net"], "--separate-hold-net applies to --variant tarc with a choice"),
     ],
 )
 def test_bad_train_input_is_one_line(argv, needle, tmp_path, capsys):

@@ -79,6 +79,9 @@ class PPOVariantConfig(TrainConfig):
     init_hold: int | None = setting(None, "tarc variant: start the hold head on this hold (probability 0.9) instead of "
                                     "near-uniform (an ablation of the early hold transient)",
                                     parse=int_at_least("init-hold", 1))
+    separate_hold_net: bool = setting(False, "tarc variant: give the hold head its own network (the policy's sizes) "
+                                      "instead of the action head's trunk (an ablation: the hold's gradients no "
+                                      "longer reach the action's features)")
 
     def check_variant(self) -> None:
         """One-line ``ValueError`` for a bad shared setting; then normalises their types."""
@@ -107,6 +110,9 @@ class PPOVariantConfig(TrainConfig):
         if self.init_hold is not None and (self.variant != "tarc" or self.pin_hold):
             raise ValueError("--init-hold applies to --variant tarc without --pin-hold only (it sets where the "
                              "choice of hold starts)")
+        if self.separate_hold_net and (self.variant != "tarc" or self.pin_hold or self.max_hold == 1):
+            raise ValueError("--separate-hold-net applies to --variant tarc with a choice of hold only (not with "
+                             "--pin-hold or --max-hold 1: there is no hold head)")
         if self.init_hold is not None and not 1 <= self.init_hold <= self.max_hold:
             raise ValueError(f"init-hold must be in 1..{self.max_hold} (--max-hold), got {self.init_hold!r}")
         if int(self.steps) < 1:
@@ -132,12 +138,21 @@ class PPOVariantConfig(TrainConfig):
     @property
     def label(self) -> str:
         """Paper-style method name: TARC-4, TARC-4 (K=0.6), TARC-4 (hold pinned), TARC-4 (starts at hold 4),
-        PPO-10Hz."""
+        TARC-4 (own hold network), PPO-10Hz."""
         if self.variant == "fixed":
             return f"PPO-{self.rate:g}Hz"
         start = f" (starts at hold {self.init_hold})" if self.init_hold is not None else ""
+        own = " (own hold network)" if self.separate_hold_net else ""
         return f"TARC-{self.max_hold}" + (f" (K={self.budget:g})" if self.budget is not None else
-                                          " (hold pinned)" if self.pin_hold else "") + start
+                                          " (hold pinned)" if self.pin_hold else "") + start + own
+
+    def method_ppo_settings(self) -> dict[str, Any]:
+        """The ``PPOConfig`` fields every robot takes from its run config alike: the run's size and seed, the
+        query cost c (0 for the fixed-rate baselines), the budget K with its dual ascent, and the hold head's
+        start and network."""
+        return dict(num_envs=self.num_envs, total_env_steps=self.steps, seed=self.seed,
+                    cost=0.0 if self.variant == "fixed" else self.cost, budget=self.budget, dual_init=self.lambda0,
+                    dual_lr=self.dual_lr, init_hold=self.init_hold, separate_hold_net=self.separate_hold_net)
 
     def record(self) -> dict[str, Any]:
         return {**super().record(), "fixed_hold": self.fixed_hold}

@@ -148,10 +148,7 @@ def make_ppo_config(cfg: Go1TrainConfig, **overrides: Any) -> PPOConfig:
 
         if not torch.cuda.is_available():
             raise ValueError(f"--device {cfg.device}: no CUDA device is available here; use --device cpu")
-    ppo = dict(num_envs=cfg.num_envs, total_env_steps=cfg.steps, seed=cfg.seed,
-               cost=0.0 if cfg.variant == "fixed" else cfg.cost, cost_warmup=cfg.cost_warmup,
-               budget=cfg.budget, dual_init=cfg.lambda0, dual_lr=cfg.dual_lr, dual_max=DUAL_MAX,
-               init_hold=cfg.init_hold,
+    ppo = dict(cfg.method_ppo_settings(), cost_warmup=cfg.cost_warmup, dual_max=DUAL_MAX,
                learning_rate=3e-4, batch_size=256, num_minibatches=32, num_updates_per_batch=4, unroll_length=20,
                gamma=0.97, gae_lambda=0.95, clip_epsilon=0.3, entropy_cost=1e-2, value_cost=0.5, max_grad_norm=1.0,
                normalize_observations=True, normalize_advantage=True, reward_scaling=1.0,

@@ -84,9 +84,7 @@ def make_ppo_config(cfg: RCCarTrainConfig, **overrides: Any) -> PPOConfig:
     (0 for the fixed-rate baselines) and budget K. With fewer cars than the paper's 2048 the batch
     shrinks with them, keeping the paper's 16 unrolls of every env per training step
     (1024 x 32 / 2048) and its 32 minibatches: batch_size = num_envs / 2."""
-    ppo = dict(num_envs=cfg.num_envs, total_env_steps=cfg.steps, seed=cfg.seed,
-               cost=0.0 if cfg.variant == "fixed" else cfg.cost, budget=cfg.budget, dual_init=cfg.lambda0,
-               dual_lr=cfg.dual_lr, init_hold=cfg.init_hold, compile_update=cfg.compile)
+    ppo = dict(cfg.method_ppo_settings(), compile_update=cfg.compile)
     if cfg.num_envs != PPOConfig.num_envs:  # keep the sequences per training step a multiple of the envs
         ppo["num_minibatches"] = max(1, min(PPOConfig.num_minibatches, cfg.num_envs))
         ppo["batch_size"] = max(1, cfg.num_envs * 16 // ppo["num_minibatches"])

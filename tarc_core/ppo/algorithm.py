@@ -60,6 +60,8 @@ class PPOConfig:
     init_hold: int | None = None         # (ours) start the duration head on this hold with probability
     #                                      INIT_HOLD_PROB (None: near-uniform, the paper's); an ablation of the
     #                                      early hold transient
+    separate_hold_net: bool = False      # (ours) the duration head gets its own MLP (policy_hidden) instead of sharing
+    #                                      the action head's trunk (the paper's one network); an ablation
     asymmetric_critic: bool = False      # critic on the env's privileged observation
     compile_update: bool = False         # (ours) torch.compile the minibatch step (loss, backward, clip,
     #                                      Adam): faster on the CPU; rounding differs from eager (fused kernels)

@@ -47,6 +47,8 @@ __all__ = ["PPORunner"]
 
 RESUME_FIELDS = ("total_env_steps", "compile_update", "checkpoint_interval", "device")
 """``PPOConfig`` fields a resume may change (:meth:`PPORunner.from_checkpoint`)."""
+MODEL_ARG_DEFAULTS = {"separate_hold_net": False}
+"""Network arguments that checkpoints written before they existed do not record, at the value those had."""
 _MOVED_SEED_STRIDE = 1_000_003
 LOSS_KEYS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
 INIT_HOLD_PROB = 0.9
@@ -102,8 +104,10 @@ class PPORunner:
             critic_obs_dim=int(env.privileged_obs_dim) if cfg.asymmetric_critic else None,
             policy_hidden=list(cfg.policy_hidden), critic_hidden=list(cfg.critic_hidden),
             activation=cfg.activation, init_noise_std=cfg.init_noise_std,
-            normalize_observations=cfg.normalize_observations)
+            normalize_observations=cfg.normalize_observations, separate_hold_net=cfg.separate_hold_net)
         holds = self.model_args["num_durations"]
+        if cfg.separate_hold_net and holds == 1:
+            raise ValueError("PPOConfig.separate_hold_net needs a duration head; the env allows a single hold")
         if cfg.init_hold is not None and (holds == 1 or cfg.init_hold > holds):
             raise ValueError(f"PPOConfig.init_hold ({cfg.init_hold}) needs a duration head with that hold; the env "
                              f"allows holds 1..{holds}" + (" (a fixed hold: no duration head)" if holds == 1 else ""))
@@ -348,7 +352,7 @@ class PPORunner:
     def load_state_dict(self, state: dict) -> None:
         if state.get("format") != FORMAT:
             raise ValueError(f"not a {FORMAT} checkpoint (format={state.get('format')!r})")
-        if state["model_args"] != self.model_args:
+        if {**MODEL_ARG_DEFAULTS, **state["model_args"]} != self.model_args:
             raise ValueError(f"checkpoint networks {state['model_args']} do not match this env/config "
                              f"{self.model_args}")
         self.policy.load_state_dict(state["policy"])
