@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.study import seed_summary, write_json
-from benchmarks.vla_study import DEFAULT_WORK, METHODS, RESULTS, RUNS
+from benchmarks.vla_study import DEFAULT_WORK, METHODS, PROBES, RESULTS, RUNS
 
 TAIL = 20  # logged points averaged for an end-of-training value
 
@@ -190,7 +190,7 @@ def diagnose(work: Path) -> dict[str, Any]:
     keys = ("train_episodes", "train_successes", "train_success_rate", "train_chunk_length_first_episodes",
             "train_chunk_length_last_episodes", "q_final", "failure_value", "q_fraction", "q_monte_carlo", "alpha_final",
             "entropy_final")
-    methods = [m for m, _, _ in METHODS if any(r["method"] == m for r in runs)]
+    methods = [m for m, _, _ in METHODS + PROBES if any(r["method"] == m for r in runs)]
     per_method = {}
     for m in methods:
         rs = [r for r in runs if r["method"] == m]
@@ -240,7 +240,8 @@ def _plot(runs: list[dict[str, Any]], methods: list[str]) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    colors = dict(zip([m for m, _, _ in METHODS], ("tab:blue", "tab:cyan", "tab:red", "tab:orange")))
+    colors = dict(zip([m for m, _, _ in METHODS + PROBES],
+                      ("tab:blue", "tab:cyan", "tab:red", "tab:orange", "tab:purple", "tab:green")))
     fig, ((a, b), (c, d)) = plt.subplots(2, 2, figsize=(14, 9))
     for r in runs:
         col = colors[r["method"]]

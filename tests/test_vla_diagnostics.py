@@ -98,3 +98,25 @@ def test_without_logs_it_says_where_to_run(tmp_path, monkeypatch, capsys):
     (tmp_path / "work").mkdir()
     with pytest.raises(SystemExit, match="has a TensorBoard log under"):
         vla_diagnostics.main(["--work", str(tmp_path / "work")])
+
+
+def test_a_targeted_probe_run_is_diagnosed_and_drawn(tmp_path, monkeypatch):
+    from torch.utils.tensorboard import SummaryWriter
+
+    monkeypatch.setattr(vla_diagnostics, "RESULTS", tmp_path / "results")
+    monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
+    method, name = vla_study.PROBES[0][0], vla_study.PROBES[0][1] + "_s0"
+    rec = {"name": name, "method": method, "seed": 0,
+           "config": {"dsrl": True, "policy": {"fixed_length": 20}, "sac": {"gamma": 0.999}}, "train": {"final_cost": 0.0}}
+    vla_study.write_json(tmp_path / "runs" / f"{name}.json", rec)
+    w = SummaryWriter(str(tmp_path / "work" / name / "tensorboard"))
+    for i, succ in enumerate([0, 1, 0]):
+        w.add_scalar("train/success", succ, 100 * (i + 1))
+        w.add_scalar("train/chunk_length_mean", 20, 100 * (i + 1))
+        w.add_scalar("train/episode_length", 100 if succ else 400, 100 * (i + 1))
+    for step in range(1, 6):
+        w.add_scalar("sac/q", -1.0 * step, 25 * step)
+    w.close()
+    out = vla_diagnostics.diagnose(tmp_path / "work")
+    assert list(out["methods"]) == [method] and out["runs"][0]["train_successes"] == 1
+    assert (tmp_path / "results" / "vla_diagnostics.png").stat().st_size > 0
