@@ -106,8 +106,6 @@ class PPORunner:
             activation=cfg.activation, init_noise_std=cfg.init_noise_std,
             normalize_observations=cfg.normalize_observations, separate_hold_net=cfg.separate_hold_net)
         holds = self.model_args["num_durations"]
-        if cfg.separate_hold_net and holds == 1:
-            raise ValueError("PPOConfig.separate_hold_net needs a duration head; the env allows a single hold")
         if cfg.init_hold is not None and (holds == 1 or cfg.init_hold > holds):
             raise ValueError(f"PPOConfig.init_hold ({cfg.init_hold}) needs a duration head with that hold; the env "
                              f"allows holds 1..{holds}" + (" (a fixed hold: no duration head)" if holds == 1 else ""))
