@@ -24,10 +24,12 @@ other seeds of 1. and 2.):
    (seed 0; paper study: seeds 0-4);
 3. the soft-constraint sensitivity (appendix C): TARC-4 with c in {0.01, 0.03, 0.3, 1.0}, seed 0
    (c = 0.1 is the main comparison's TARC-4);
-4. paper study: targeted seed-0 probes of the hard constraint, and two ablations over seeds 0-4 that tell
+4. paper study: targeted seed-0 probes of the hard constraint, and ablations over seeds 0-4 that tell
    why TARC-4 trails PPO-7.5Hz at the rate it settles at: TARC-4 with its hold pinned at 4
-   (``--pin-hold``) and TARC-4 whose hold starts at 4 (``--init-hold 4``) (``--only ablation`` starts
-   them; they are last in the plan).
+   (``--pin-hold``), TARC-4 whose hold starts at 4 (``--init-hold 4``), TARC-4 whose hold head has its
+   own network (``--separate-hold-net``), and TARC-5 / TARC-10 with their own hold networks, tested
+   for the paper's parity claims as the main TARC-i are (``--only ablation`` starts them; they are last
+   in the plan).
 
 ``aggregate`` builds the table (per-method mean and bootstrap CI over seeds; TARC-i vs its matched
 fixed rate and vs PPO-30Hz with the exact permutation p and TOST at 5 % of the baseline mean; the
@@ -88,6 +90,7 @@ class Ablation(NamedTuple):
     about: str
     like_fixed: str
     like_free: str
+    also: tuple = ()     # further baselines it is tested against (the paper's parity claims: its matched rate, PPO-30Hz)
 
 
 ABLATIONS = (Ablation("TARC-4-pinned", "TARC-4 pinned", dict(variant="tarc", max_hold=4, pin_hold=True),
@@ -111,12 +114,21 @@ ABLATIONS = (Ablation("TARC-4-pinned", "TARC-4 pinned", dict(variant="tarc", max
                       "reach the action's features",
                       "the shared trunk is what costs the reward: the hold's gradients disturb the action's features",
                       "separate networks do not recover the reward: the cost lies in sampling the hold (or its entropy "
-                      "term), not in features shared with the action"))
+                      "term), not in features shared with the action", ("PPO-10Hz", "PPO-30Hz")),
+             *(Ablation(f"TARC-{i}-ownhold", f"TARC-{i}, own hold network",
+                        dict(variant="tarc", max_hold=i, separate_hold_net=True), f"TARC-{i}", "PPO-7.5Hz",
+                        f"is TARC-{i} with the hold head's own network (`--separate-hold-net`), as TARC-4's ablation: "
+                        "whether what that recovers at TARC-4 carries to the other ranges, and the paper's parity claims "
+                        "(its matched rate, PPO-30Hz) with it",
+                        "with its own hold network it reaches the matched fixed rate: the shared trunk is what costs the "
+                        f"reward at TARC-{i} too",
+                        f"separate networks do not recover TARC-{i}'s deficit", ("PPO-30Hz",)) for i in (5, 10)))
 """TARC-4 settles at 7.5 Hz, always its longest hold, yet trails PPO-7.5Hz at that rate. Pinned at 4: if it scores
 like PPO-7.5Hz, learning the hold costs the reward; if like TARC-4, the rest of the formulation does (the time
 feature, the query cost). Started at hold 4: whether the cost is the hold's early transient (its first ~10M env
 steps, while c dominates the reward) rather than choosing a hold at all. Own hold network: whether the cost is the
-hold head's gradients in the trunk it shares with the action head."""
+hold head's gradients in the trunk it shares with the action head; TARC-5 and TARC-10 with their own hold networks
+carry that to the other ranges, each also tested against PPO-30Hz (the paper's parity claims)."""
 MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
            "TARC-9": "PPO-7.5Hz"}
 """Matched fixed rates: the paper pairs TARC-4 with 10 Hz and TARC-5 with 7.5 Hz (appendix C); TARC-10
@@ -369,14 +381,15 @@ def _ablations(recs: list[dict[str, Any]], study: Study) -> list[dict[str, Any]]
         sets = {}
         for key in EVAL_SETS:
             runs = {m: [r[key] for r in recs if r["method"] == m and r["group"] in ("main", "ablation") and key in r]
-                    for m in (a.method, a.free, a.fixed)}
+                    for m in (a.method, a.free, a.fixed, *a.also)}
             reward = {m: [e["unpenalized_reward"] for e in v] for m, v in runs.items()}
             sets[key] = {"table": {m: {"unpenalized_reward": seed_summary(reward[m]) if v else None,
                                        "control_frequency_hz": seed_summary([e["control_frequency_hz"] for e in v])
                                        if v else None} for m, v in runs.items()},
                          "comparisons": {f"{a.method} vs {b}": compare(reward[a.method], reward[b])
-                                         for b in (a.fixed, a.free)}}
-        out.append({"method": a.method, "free": a.free, "fixed": a.fixed, "config": a.cfg, "sets": sets,
+                                         for b in (a.fixed, a.free, *a.also)}}
+        out.append({"method": a.method, "free": a.free, "fixed": a.fixed, "also": list(a.also), "config": a.cfg,
+                    "sets": sets,
                     "about": a.about, "like_fixed": a.like_fixed, "like_free": a.like_free,
                     "free_settles": [_settles(r, a.cfg["max_hold"]) for r in recs
                                      if r["method"] == a.free and r["group"] == "main"],
@@ -422,6 +435,17 @@ def _settle_line(a: dict[str, Any]) -> list[str]:
     else:
         line += f"; {a['method']}'s {own}." if own else "."
     return [line, ""]
+
+
+def _parity(a: dict[str, Any], comparisons: dict[str, Any]) -> str:
+    """The paper's parity claims for an ablation tested against further baselines: TOST at 5 % of each one's mean."""
+    said = []
+    for b in a.get("also", []):
+        c = comparisons.get(f"{a['method']} vs {b}", {})
+        if "tost_p" in c:
+            said.append(f"{'shown' if c['tost_p'] < 0.05 else 'not shown'} equivalent to {b} within 5% "
+                        f"(TOST p = {c['tost_p']:.3f})")
+    return f" Parity: {'; '.join(said)}." if said else ""
 
 
 def _ablation_reading(a: dict[str, Any], key: str) -> str:
@@ -600,7 +624,8 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
                 tests.append(f"{name} {c['delta']:+.2f} [{c['delta_ci'][0]:+.2f}, {c['delta_ci'][1]:+.2f}], "
                              f"permutation p = {c['permutation_p']:.3f}, TOST p = {c['tost_p']:.3f}"
                              if "delta" in c else f"{name}: too few seeds")
-            out.append(f"- **{SET_NAMES[key]}**: {'; '.join(tests)}. Reading: {_ablation_reading(a, key)}.")
+            out.append(f"- **{SET_NAMES[key]}**: {'; '.join(tests)}. Reading: {_ablation_reading(a, key)}."
+                       + _parity(a, st["comparisons"]))
         out.append("")
     out += [f"Learning curves: `{study.out('learning_curves.png').name}`; one evaluation episode per method (seed 0): "
             f"`{study.runs.name}/<method>_s0.png`.", ""]

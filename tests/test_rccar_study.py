@@ -17,8 +17,8 @@ COMMITTED = Path(study_mod.__file__).resolve().parent / "results"
 def test_paper_plan_runs_seed_zero_of_every_part_first():
     runs = plan(STUDIES["paper"])
     names = [r.name for r in runs]
-    # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the three ablations x 5 seeds
-    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 7 + 3 * 5
+    # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the five ablations x 5 seeds
+    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 7 + 5 * 5
     first = runs[:19]
     assert {r.seed for r in first} == {0} and {r.group for r in first} == {"main", "budget", "cost", "probe"}
     probes = {r.name: r.cfg for r in runs if r.group == "probe"}
@@ -32,12 +32,15 @@ def test_paper_plan_runs_seed_zero_of_every_part_first():
     assert {r.cfg["max_hold"] for r in runs if r.method in ("TARC-3", "TARC-9")} == {3, 9}
     assert STUDIES["paper"].steps == 75_000_000 and STUDIES["paper"].envs == 2048
     ablation = [r for r in runs if r.group == "ablation"]
-    assert runs[-15:] == ablation and [r.seed for r in ablation] == [s for s in range(5) for _ in range(3)]
+    assert runs[-25:] == ablation and [r.seed for r in ablation] == [s for s in range(5) for _ in range(5)]
     assert ablation[0].cfg == dict(variant="tarc", max_hold=4, pin_hold=True, seed=0)
     assert ablation[1].name == "TARC-4-init4_s0" and ablation[1].cfg == dict(variant="tarc", max_hold=4, init_hold=4,
                                                                                seed=0)
     assert ablation[2].name == "TARC-4-ownhold_s0" and ablation[2].cfg == dict(variant="tarc", max_hold=4,
                                                                                  separate_hold_net=True, seed=0)
+    # TARC-5 and TARC-10 with their own hold networks: the same option at the other ranges
+    assert [(r.name, r.cfg["max_hold"]) for r in ablation[3:5]] == [("TARC-5-ownhold_s0", 5), ("TARC-10-ownhold_s0", 10)]
+    assert all(r.cfg["separate_hold_net"] for r in ablation[2:5])
     cpu = [r.name for r in plan(STUDIES["cpu"])]
     assert "TARC-3_s0" not in cpu and len(cpu) == 6 * 5 + 4 + 4
 
@@ -147,3 +150,21 @@ def test_the_started_at_hold_4_ablation_reads_its_own_transient():
     assert "from PPO iteration 3-6 of 10" in line and "; TARC-4 from hold 4's from PPO iteration 1-1 of 10" in line
     one = {**a, "settles": a["settles"][:1]}  # one seed: its iteration, no range
     assert "; TARC-4 from hold 4's from PPO iteration 1 of 10 (1.0M env steps, 1 seed) on." in study_mod._settle_line(one)[0]
+
+
+def test_own_hold_network_ablations_are_tested_for_the_papers_parity_claims():
+    recs = ([_record("TARC-5", "main", s, v, 85.0, 6.0) for s, v in enumerate((120.0, 121.0, 122.0, 123.0))]
+            + [_record("PPO-7.5Hz", "main", s, v, 85.0, 7.5) for s, v in enumerate((139.0, 140.0, 141.0, 142.0))]
+            + [_record("PPO-30Hz", "main", s, v, 100.0, 30.0) for s, v in enumerate((144.0, 145.0, 146.0, 145.5))]
+            + [_record("TARC-5, own hold network", "ablation", s, v, 85.0, 6.0)
+               for s, v in enumerate((144.5, 145.2, 145.9, 145.1))])
+    (a,) = study_mod._ablations(recs, STUDIES["paper"])
+    assert a["also"] == ["PPO-30Hz"] and a["free"] == "TARC-5" and a["fixed"] == "PPO-7.5Hz"
+    st = a["sets"]["eval_train_starts"]
+    assert set(st["comparisons"]) == {f"TARC-5, own hold network vs {b}" for b in ("PPO-7.5Hz", "TARC-5", "PPO-30Hz")}
+    assert st["table"]["PPO-30Hz"]["unpenalized_reward"]["seeds"] == [144.0, 145.0, 146.0, 145.5]
+    parity = study_mod._parity(a, st["comparisons"])
+    tost = st["comparisons"]["TARC-5, own hold network vs PPO-30Hz"]["tost_p"]
+    assert tost < 0.05 and parity == f" Parity: shown equivalent to PPO-30Hz within 5% (TOST p = {tost:.3f})."
+    # the ablations without further baselines say nothing about parity
+    assert study_mod._parity({**a, "also": []}, st["comparisons"]) == ""
