@@ -26,7 +26,8 @@ TensorBoard log its trainer wrote in the study's work folder, and reports per ru
   noise as taken, and the L the actor picks there.
 
 Writes ``results/vla_diagnostics.json``, ``.md`` (a table per run) and ``.png``. The work folder is not
-committed, so this runs where the study ran.
+committed, so this runs where the study ran; a run whose log is not in this work folder keeps the row it was
+last diagnosed with (not drawn: its curves are in its log only).
 """
 
 from __future__ import annotations
@@ -181,12 +182,24 @@ def run_diagnostics(rec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     }
 
 
+def _committed_rows() -> dict[str, dict[str, Any]]:
+    """The rows of the diagnostics written before, by run name (the work folder is not committed, so a run
+    diagnosed on another machine keeps its row here)."""
+    path = RESULTS / "vla_diagnostics.json"
+    return {r["name"]: r for r in json.loads(path.read_text())["runs"]} if path.is_file() else {}
+
+
 def diagnose(work: Path) -> dict[str, Any]:
     recs = [json.loads(p.read_text()) for p in sorted(RUNS.glob("*.json"))]
-    runs = [run_diagnostics(r, work / r["name"]) for r in recs if (work / r["name"] / "tensorboard").is_dir()]
-    if not runs:
+    logged = [r for r in recs if (work / r["name"] / "tensorboard").is_dir()]
+    if not logged:
         raise SystemExit(f"vla_diagnostics: no run of {RUNS} has a TensorBoard log under {work}; "
                          "run it where `python -m benchmarks.vla_study run` ran (or pass --work)")
+    before = _committed_rows()
+    fresh = {r["name"]: run_diagnostics(r, work / r["name"]) for r in logged}
+    # a run whose log is not here keeps the row it was last diagnosed with (no curves: not drawn)
+    runs = [fresh[r["name"]] if r["name"] in fresh else {**before[r["name"]], "log_here": False}
+            for r in recs if r["name"] in fresh or r["name"] in before]
     keys = ("train_episodes", "train_successes", "train_success_rate", "train_chunk_length_first_episodes",
             "train_chunk_length_last_episodes", "q_final", "failure_value", "q_fraction", "q_monte_carlo", "alpha_final",
             "entropy_final")
@@ -197,7 +210,7 @@ def diagnose(work: Path) -> dict[str, Any]:
         per_method[m] = {k: seed_summary([r[k] for r in rs]) for k in keys}
     out = {"methods": per_method, "runs": [{k: v for k, v in r.items() if k != "curves"} for r in runs]}
     write_json(RESULTS / "vla_diagnostics.json", out)
-    _plot(runs, methods)
+    _plot([r for r in runs if "curves" in r], methods)
     _write_note(out["runs"])
     return out
 
@@ -212,7 +225,8 @@ def _write_note(runs: list[dict[str, Any]]) -> None:
              "| run | env steps | training episodes | successes | Q | returns that followed | never succeeding | "
              "temperature | entropy (nats) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
-        lines.append(f"| {r['name']} | {r['env_steps']:,} | {r['train_episodes']} | {r['train_successes']} | "
+        lines.append(f"| {r['name']}{' (as last diagnosed: its log is not here)' if r.get('log_here') is False else ''} "
+                     f"| {r['env_steps']:,} | {r['train_episodes']} | {r['train_successes']} | "
                      f"{r['q_final']:.3g} | {r['q_monte_carlo']:.3g} | {r['failure_value']:.3g} | {r['alpha_final']:.2g} | "
                      f"{r['entropy_final']:.1f} |")
     lines.append("")

@@ -120,3 +120,39 @@ def test_a_targeted_probe_run_is_diagnosed_and_drawn(tmp_path, monkeypatch):
     out = vla_diagnostics.diagnose(tmp_path / "work")
     assert list(out["methods"]) == [method] and out["runs"][0]["train_successes"] == 1
     assert (tmp_path / "results" / "vla_diagnostics.png").stat().st_size > 0
+
+
+def test_a_run_whose_log_is_gone_keeps_its_last_diagnosed_row(tmp_path, monkeypatch):
+    import shutil
+
+    from torch.utils.tensorboard import SummaryWriter
+
+    monkeypatch.setattr(vla_diagnostics, "RESULTS", tmp_path / "results")
+    monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
+    work = tmp_path / "work"
+    for name, successes in (("DSRL-QF20_s0", [0, 1, 1]), ("DSRL-QF20_s1", [0, 0, 1])):
+        rec = {"name": name, "method": "DSRL QF=20", "seed": int(name[-1]), "train": {"final_cost": 0.0},
+               "config": {"dsrl": True, "policy": {"fixed_length": 20}, "sac": {"gamma": 0.999}}}
+        vla_study.write_json(tmp_path / "runs" / f"{name}.json", rec)
+        w = SummaryWriter(str(work / name / "tensorboard"))
+        for i, succ in enumerate(successes):
+            w.add_scalar("train/success", succ, 100 * (i + 1))
+            w.add_scalar("train/chunk_length_mean", 20, 100 * (i + 1))
+            w.add_scalar("train/episode_length", 100 if succ else 400, 100 * (i + 1))
+        for step in range(1, 6):
+            w.add_scalar("sac/q", -1.0 * step, 25 * step)
+            w.add_scalar("sac/alpha", 0.5, 25 * step)
+            w.add_scalar("sac/entropy", -3.0, 25 * step)
+        w.close()
+    first = vla_diagnostics.diagnose(work)
+    shutil.rmtree(work / "DSRL-QF20_s0")  # its work folder is gone (another machine, a cleaned cache)
+    out = vla_diagnostics.diagnose(work)
+    kept, fresh = out["runs"]
+    assert kept == {**first["runs"][0], "log_here": False} and kept["train_successes"] == 2
+    assert "log_here" not in fresh and fresh["train_successes"] == 1
+    assert out["methods"]["DSRL QF=20"]["train_successes"]["seeds"] == [2, 1]
+    md = (tmp_path / "results" / "vla_diagnostics.md").read_text()
+    assert "| DSRL-QF20_s0 (as last diagnosed: its log is not here) | 0 | 3 | 2 |" in md
+    assert "| DSRL-QF20_s1 | 0 | 3 | 1 |" in md
+    # and it stays kept on the next run (the row written with its mark is read back)
+    assert vla_diagnostics.diagnose(work)["runs"][0] == kept
