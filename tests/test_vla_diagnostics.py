@@ -46,9 +46,25 @@ def test_the_return_after_each_decision_of_a_success():
     assert both == pytest.approx((3 * (-2 - g**20) / 3 + 20 * fail) / 23) and fail < both
 
 
-def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
+def _write_log(run_dir, episodes, q, alpha=None, entropy=None):
+    """A trainer's TensorBoard log: one (success, mean chunk length) per training episode (100 steps if it
+    succeeded, else the 400-step cap) and the SAC scalars every 25 env steps."""
     from torch.utils.tensorboard import SummaryWriter
 
+    w = SummaryWriter(str(run_dir / "tensorboard"))
+    for i, (succ, L) in enumerate(episodes):
+        w.add_scalar("train/success", succ, 100 * (i + 1))
+        w.add_scalar("train/chunk_length_mean", L, 100 * (i + 1))
+        w.add_scalar("train/episode_length", 100 if succ else 400, 100 * (i + 1))
+    for step, v in enumerate(q, start=1):
+        w.add_scalar("sac/q", v, 25 * step)
+        if alpha is not None:
+            w.add_scalar("sac/alpha", alpha, 25 * step)
+            w.add_scalar("sac/entropy", entropy, 25 * step)
+    w.close()
+
+
+def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     monkeypatch.setattr(vla_diagnostics, "RESULTS", tmp_path / "results")
     monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
     work = tmp_path / "work"
@@ -56,16 +72,8 @@ def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
            "config": {"dsrl": False, "policy": {"fixed_length": None}, "sac": {"gamma": 0.999}}, "train": {"final_cost": 20.0}}
     vla_study.write_json(tmp_path / "runs" / "TARC-c20_s0.json", rec)
     vla_study.write_json(tmp_path / "runs" / "DSRL-QF20_s0.json", {**rec, "name": "DSRL-QF20_s0"})  # no log: skipped
-    w = SummaryWriter(str(work / "TARC-c20_s0" / "tensorboard"))
-    for i, (succ, L) in enumerate([(0, 30), (1, 28), (0, 20), (0, 10), (1, 10), (0, 10), (0, 10)]):
-        w.add_scalar("train/success", succ, 100 * (i + 1))
-        w.add_scalar("train/chunk_length_mean", L, 100 * (i + 1))
-        w.add_scalar("train/episode_length", 100 if succ else 400, 100 * (i + 1))
-    for step in range(1, 31):
-        w.add_scalar("sac/q", -10.0 * step, 25 * step)
-        w.add_scalar("sac/alpha", 0.5, 25 * step)
-        w.add_scalar("sac/entropy", -3.0, 25 * step)
-    w.close()
+    _write_log(work / "TARC-c20_s0", [(0, 30), (1, 28), (0, 20), (0, 10), (1, 10), (0, 10), (0, 10)],
+               [-10.0 * step for step in range(1, 31)], alpha=0.5, entropy=-3.0)
     out = vla_diagnostics.diagnose(work)
     r, = out["runs"]
     assert r["train_episodes"] == 7 and r["train_successes"] == 2
@@ -101,22 +109,13 @@ def test_without_logs_it_says_where_to_run(tmp_path, monkeypatch, capsys):
 
 
 def test_a_targeted_probe_run_is_diagnosed_and_drawn(tmp_path, monkeypatch):
-    from torch.utils.tensorboard import SummaryWriter
-
     monkeypatch.setattr(vla_diagnostics, "RESULTS", tmp_path / "results")
     monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
     method, name = vla_study.PROBES[0][0], vla_study.PROBES[0][1] + "_s0"
     rec = {"name": name, "method": method, "seed": 0,
            "config": {"dsrl": True, "policy": {"fixed_length": 20}, "sac": {"gamma": 0.999}}, "train": {"final_cost": 0.0}}
     vla_study.write_json(tmp_path / "runs" / f"{name}.json", rec)
-    w = SummaryWriter(str(tmp_path / "work" / name / "tensorboard"))
-    for i, succ in enumerate([0, 1, 0]):
-        w.add_scalar("train/success", succ, 100 * (i + 1))
-        w.add_scalar("train/chunk_length_mean", 20, 100 * (i + 1))
-        w.add_scalar("train/episode_length", 100 if succ else 400, 100 * (i + 1))
-    for step in range(1, 6):
-        w.add_scalar("sac/q", -1.0 * step, 25 * step)
-    w.close()
+    _write_log(tmp_path / "work" / name, [(0, 20), (1, 20), (0, 20)], [-1.0 * step for step in range(1, 6)])
     out = vla_diagnostics.diagnose(tmp_path / "work")
     assert list(out["methods"]) == [method] and out["runs"][0]["train_successes"] == 1
     assert (tmp_path / "results" / "vla_diagnostics.png").stat().st_size > 0
@@ -125,8 +124,6 @@ def test_a_targeted_probe_run_is_diagnosed_and_drawn(tmp_path, monkeypatch):
 def test_a_run_whose_log_is_gone_keeps_its_last_diagnosed_row(tmp_path, monkeypatch):
     import shutil
 
-    from torch.utils.tensorboard import SummaryWriter
-
     monkeypatch.setattr(vla_diagnostics, "RESULTS", tmp_path / "results")
     monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
     work = tmp_path / "work"
@@ -134,16 +131,8 @@ def test_a_run_whose_log_is_gone_keeps_its_last_diagnosed_row(tmp_path, monkeypa
         rec = {"name": name, "method": "DSRL QF=20", "seed": int(name[-1]), "train": {"final_cost": 0.0},
                "config": {"dsrl": True, "policy": {"fixed_length": 20}, "sac": {"gamma": 0.999}}}
         vla_study.write_json(tmp_path / "runs" / f"{name}.json", rec)
-        w = SummaryWriter(str(work / name / "tensorboard"))
-        for i, succ in enumerate(successes):
-            w.add_scalar("train/success", succ, 100 * (i + 1))
-            w.add_scalar("train/chunk_length_mean", 20, 100 * (i + 1))
-            w.add_scalar("train/episode_length", 100 if succ else 400, 100 * (i + 1))
-        for step in range(1, 6):
-            w.add_scalar("sac/q", -1.0 * step, 25 * step)
-            w.add_scalar("sac/alpha", 0.5, 25 * step)
-            w.add_scalar("sac/entropy", -3.0, 25 * step)
-        w.close()
+        _write_log(work / name, [(succ, 20) for succ in successes], [-1.0 * step for step in range(1, 6)],
+                   alpha=0.5, entropy=-3.0)
     first = vla_diagnostics.diagnose(work)
     shutil.rmtree(work / "DSRL-QF20_s0")  # its work folder is gone (another machine, a cleaned cache)
     out = vla_diagnostics.diagnose(work)
