@@ -23,7 +23,8 @@ The plan, started in this order (so a study cut short still has every part):
 5. seeds 1 and 2 of the warm-up chain (:func:`warm_chain`: TARC-4 with c ramped in over 5M env steps, trained
    to 10M, 20M, 30M and 40M, seed 0 being a probe), so the longer runs compare over seeds at each budget;
 6. the tight budgets K = 0.3 and 0.4 trained on to :data:`LONG_STEPS` (:data:`BUDGETS_LONG`), with TARC-4 at
-   c = 0 to the same length between them (the ratio the task alone chooses there, which says which K can bind).
+   c = 0 to the same length between them (the ratio the task alone chooses there, which says which K can bind);
+7. TARC-4 with its own hold network at the paper's c, no warm-up, to :data:`LONG_STEPS` (:data:`OWN_HOLD_SEED`).
 
 Each run trains with ``tarc go1 train``'s code (Playground's Go1 PPO settings, domain randomisation and
 pushes on), then is scored on the three fixed 20-s scenarios of ``robots.go1.scenarios`` (the same
@@ -96,6 +97,11 @@ WARM_SEEDS = (1, 2)
 to walk first), trained to each of :data:`WARM_BUDGETS` (millions of env steps), each budget from a copy of
 the previous one's checkpoint, so each keeps its own record. 40M gives TARC-4 as many decisions as
 PPO-50Hz at 10M. Seed 0 is a probe of the plan; :data:`WARM_SEEDS` repeat it at the plan's end."""
+OWN_HOLD_SEED = 1
+"""TARC-4 at the paper's c from the start whose hold head has its own network (``--separate-hold-net``), to
+:data:`LONG_STEPS` from scratch: on the RC car the hold's gradients in the trunk it shares with the action head
+are what cost TARC-4 its reward; here, does a separate hold network keep the actions learning to walk while the
+cost pushes the hold to its longest (seed 1: against ``TARC-4_s1_10M``, the same seed with the shared trunk)?"""
 EVAL_EPISODES = 32
 PAPER = {"tarc_queries_per_1000": 365, "tarc_vs_ppo50_delta": -0.45, "tarc_vs_ppo20_delta": 1.93,
          "tarc_seed_rewards": (29.7, 30.6), "ppo20_seed_rewards": (21.5, 31.7)}
@@ -132,8 +138,10 @@ def plan() -> list[Run]:
     # the tight budgets trained on, with the free TARC-4 (c = 0) to the same length between them
     tight = [on(b) for b in budget if b.cfg["budget"] in BUDGETS_LONG]
     free = on(next(r for r in probe if r.cfg.get("cost") == 0.0))
+    own = Run(f"TARC-4-ownhold_s{OWN_HOLD_SEED}_{LONG_STEPS // 1_000_000}M", "TARC-4 own hold network", "probe",
+              OWN_HOLD_SEED, {**kw["TARC-4"], "separate_hold_net": True, "seed": OWN_HOLD_SEED}, LONG_STEPS)
     return (main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long + [r for s in WARM_SEEDS for r in warm_chain(s)]
-            + [tight[0], free, *tight[1:]])
+            + [tight[0], free, *tight[1:], own])
 
 
 def warm_chain(seed: int) -> list[Run]:

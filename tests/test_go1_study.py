@@ -13,7 +13,7 @@ from benchmarks.study import select_runs
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4 + 3
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4 + 3 + 1
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
@@ -28,7 +28,7 @@ def test_plan_starts_with_seed_zero_of_every_part():
     long = [r for r in runs if r.group == "long"]
     pairs = [("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1), ("PPO-20Hz", 0), ("PPO-20Hz", 2), ("PPO-50Hz", 0),
              ("PPO-50Hz", 2)]
-    assert runs[-len(pairs) - 11:-11] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
+    assert runs[-len(pairs) - 12:-12] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
     assert [(r.continues, r.steps) for r in long] == [(f"{m}_s{s}", 10_000_000) for m, s in pairs]
     assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"]
     # besides them the warm-up chains have their own budget, each run continuing the one before of its seed;
@@ -38,18 +38,22 @@ def test_plan_starts_with_seed_zero_of_every_part():
     by_name = {r.name: r for r in runs}
     chains = {s: [f"TARC-4_c0.005_w5M_{n}M_s{s}" for n in (10, 20, 30, 40)] for s in (0, 1, 2)}
     tight = [by_name[n] for n in ("TARC-4_K0.3_s0_10M", "TARC-4_c0_s0_10M", "TARC-4_K0.4_s0_10M")]
-    assert runs[-3:] == tight and [(r.group, r.steps, r.continues) for r in tight] == [
+    assert runs[-4:-1] == tight and [(r.group, r.steps, r.continues) for r in tight] == [
         ("budget", 10_000_000, "TARC-4_K0.3_s0"), ("probe", 10_000_000, "TARC-4_c0_s0"),
         ("budget", 10_000_000, "TARC-4_K0.4_s0")]
     assert [r.cfg for r in tight] == [cfg["TARC-4_K0.3_s0"], cfg["TARC-4_c0_s0"], cfg["TARC-4_K0.4_s0"]]
     assert {r.name for r in runs if r.steps} == ({r.name for r in long} | {w for c in chains.values() for w in c}
-                                                 | {r.name for r in tight})
+                                                 | {r.name for r in tight} | {"TARC-4-ownhold_s1_10M"})
     for s, warm in chains.items():
         assert [(by_name[w].steps, by_name[w].continues) for w in warm] == [(10_000_000, None), (20_000_000, warm[0]),
                                                                             (30_000_000, warm[1]), (40_000_000, warm[2])]
         assert all(cfg[w] == dict(variant="tarc", max_hold=4, cost=0.005, cost_warmup=5_000_000, seed=s) for w in warm)
         assert names.index(warm[0]) < names.index(warm[1]) < names.index(warm[2]) < names.index(warm[3])
-    assert names.index(chains[0][-1]) < names.index("PPO-50Hz_s1") and names[-11:-3] == chains[1] + chains[2]
+    assert names.index(chains[0][-1]) < names.index("PPO-50Hz_s1") and names[-12:-4] == chains[1] + chains[2]
+    # last, TARC-4 at the paper's c with its own hold network, from scratch, on the seed of TARC-4_s1_10M
+    own = runs[-1]
+    assert (own.name, own.group, own.steps, own.continues) == ("TARC-4-ownhold_s1_10M", "probe", 10_000_000, None)
+    assert own.cfg == {**cfg["TARC-4_s1_10M"], "separate_hold_net": True}
 
 
 def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
