@@ -98,6 +98,7 @@ to walk first), trained to each of :data:`WARM_BUDGETS` (millions of env steps),
 the previous one's checkpoint, so each keeps its own record. 40M gives TARC-4 as many decisions as
 PPO-50Hz at 10M. Seed 0 is a probe of the plan; :data:`WARM_SEEDS` repeat it at the plan's end."""
 OWN_HOLD_SEED = 1
+OWN_HOLD_METHOD = "TARC-4 own hold network"
 """TARC-4 at the paper's c from the start whose hold head has its own network (``--separate-hold-net``), to
 :data:`LONG_STEPS` from scratch: on the RC car the hold's gradients in the trunk it shares with the action head
 are what cost TARC-4 its reward; here, does a separate hold network keep the actions learning to walk while the
@@ -138,7 +139,7 @@ def plan() -> list[Run]:
     # the tight budgets trained on, with the free TARC-4 (c = 0) to the same length between them
     tight = [on(b) for b in budget if b.cfg["budget"] in BUDGETS_LONG]
     free = on(next(r for r in probe if r.cfg.get("cost") == 0.0))
-    own = Run(f"TARC-4-ownhold_s{OWN_HOLD_SEED}_{LONG_STEPS // 1_000_000}M", "TARC-4 own hold network", "probe",
+    own = Run(f"TARC-4-ownhold_s{OWN_HOLD_SEED}_{LONG_STEPS // 1_000_000}M", OWN_HOLD_METHOD, "probe",
               OWN_HOLD_SEED, {**kw["TARC-4"], "separate_hold_net": True, "seed": OWN_HOLD_SEED}, LONG_STEPS)
     return (main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long + [r for s in WARM_SEEDS for r in warm_chain(s)]
             + [tight[0], free, *tight[1:], own])
@@ -519,6 +520,15 @@ def _write_note(s: dict[str, Any]) -> None:
                     f"with c paid in full from there, the training episode return goes from {r['return_at_warmup_end']:.3f} "
                     f"to {r['final_train_return']:.3f}; on the scenarios {r['unpenalized_reward']:.2f} unpenalised, "
                     f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps{ref}."]
+        for r in (r for r in s["probes"] if r["method"] == OWN_HOLD_METHOD):
+            shared = next((x for x in s.get("long", []) if x["method"] == "TARC-4" and x["seed"] == r["seed"]), None)
+            out += ["", f"With its own hold network ({r['method']}, seed {r['seed']}, c = {r['c']:g} from the start, no "
+                    f"warm-up), after {r['env_steps']:,} env steps: {r['unpenalized_reward']:.2f} unpenalised, "
+                    f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps"
+                    + (f"; TARC-4 with the shared trunk, the same seed, after {shared['env_steps']:,}: "
+                       f"{shared['unpenalized_reward']:.2f}, {100 * shared['fall_fraction']:.0f}% falls" if shared else "")
+                    + ". A separate hold network that walks where the shared trunk falls says the cost's pull on the "
+                    "hold, through the shared features, is what stops the actions learning to walk."]
     if s.get("long"):
         out += ["", "## Longer runs", "",
                 "Each longer run trains its main run's seed and settings on to the longer budget (from that run's "

@@ -107,6 +107,9 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
                            "push_duration": 0.2, "trace": {"control_frequency_hz": [50.0 / h for h in hold],
                                                            "push_force": [[0.0, 0.0, 0.0]] * 1000, "hold": hold}}
     recs.append(longer)
+    own = _record("TARC-4-ownhold_s1_10M", study.OWN_HOLD_METHOD, "probe", 1, 25.0, 280)
+    own["config"].update(cost=0.005, variant="tarc", separate_hold_net=True)
+    recs.append(own)
     for r in recs:
         (tmp_path / "go1_runs" / f"{r['name']}.json").write_text(json.dumps(r))
     s = study.aggregate(argparse.Namespace())
@@ -119,17 +122,21 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert "TARC-4 makes 360 queries per 1000 env steps (64% fewer" in md and "within 5%" in md
     assert "cannot make fewer than 333 queries per 1000 steps" in md and "at 360 per 1000 it stays in their range" in md
     p = next(p for p in s["probes"] if p["c"] == 0)
-    assert len(s["probes"]) == 3 and p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
+    assert len(s["probes"]) == 4 and p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
     assert "| TARC-4 c=0 | 0 | 0 | 6,000 | 5.000 | 13.00 | 700 | 0% |" in md
     # the short warm-up is read against c = 0; the longer one says whether TARC-4 kept walking once c is paid
     assert "Ramping c in from 0 over the first 1,000 env steps (TARC-4 c=0.005 warm-up 1k) does not avoid it" in md
     assert ("Ramped in over the first 3,000 of 6,000 env steps (TARC-4 c=0.005 warm-up 3k, seed 0): with c paid in full from "
             "there, the training episode return goes from 2.000 to 5.000; on the scenarios 21.00 unpenalised, 25% falls, "
             "300 queries / 1000 steps (TARC-4 with the constant c at 6,000 steps: 31.15, 0% falls).") in md
+    # the own hold network is read against TARC-4 of the same seed with the shared trunk
+    assert ("With its own hold network (TARC-4 own hold network, seed 1, c = 0.005 from the start, no warm-up), after "
+            "6,000 env steps: 26.00 unpenalised, 0% falls, 280 queries / 1000 steps; TARC-4 with the shared trunk, the "
+            "same seed, after 6,000: 30.00, 0% falls.") in md
     assert (tmp_path / "go1_learning_curves.png").stat().st_size > 0 and (tmp_path / "go1_budget.png").stat().st_size > 0
     # the longer run is reported apart, next to its main run at the main budget, and kept out of the table
     assert len(s["table"]["TARC-4"]["unpenalized_reward"]["seeds"]) == 3
-    (lr,) = s["long"]
+    (lr,) = [r for r in s["long"] if r["method"] == "TARC-4"]
     assert lr["unpenalized_reward"] == 30.0 and abs(lr["from"]["unpenalized_reward"] - 31.15) < 1e-9
     assert "| TARC-4 | 1 | 6,000 | 0.00M | 5.000 | - | 30.00 | " in md and "| 31.15, 0% (6,000 steps) |" in md
     assert lr["decisions"] == 6000 * 350 / 1000 and lr["ppo50_return_at_decisions"] is None
