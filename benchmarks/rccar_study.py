@@ -79,8 +79,9 @@ below TARC-10's free ratio (K = 0.15)."""
 
 class Ablation(NamedTuple):
     """A targeted run, over the main seeds, that removes one part of a TARC-i: read against the TARC-i
-    (``free``) and the fixed rate it settles at (``fixed``). ``about`` says what it keeps and changes (the
-    note's lead), ``like_fixed`` / ``like_free`` what it means when it scores like the one and not the other."""
+    (``free``) and the fixed rate it settles at or is matched with (``fixed``). ``about`` says what it keeps and
+    changes (the note's lead), ``like_fixed`` / ``like_free`` what it means when it scores like the one and not the
+    other; ``also`` names further baselines it is tested against for the paper's parity claims (TOST)."""
 
     name: str
     method: str
@@ -90,7 +91,7 @@ class Ablation(NamedTuple):
     about: str
     like_fixed: str
     like_free: str
-    also: tuple = ()     # further baselines it is tested against (the paper's parity claims: its matched rate, PPO-30Hz)
+    also: tuple = ()
 
 
 ABLATIONS = (Ablation("TARC-4-pinned", "TARC-4 pinned", dict(variant="tarc", max_hold=4, pin_hold=True),
