@@ -461,7 +461,13 @@ def _ablation_reading(a: dict[str, Any], key: str) -> str:
     if like_free and not like_fixed:
         return f"it scores like {a['free']} and differs from {a['fixed']}: {a['like_free']}"
     if not like_fixed and not like_free:
-        return f"it differs from both {a['fixed']} and {a['free']}: both parts matter"
+        above_fixed, above_free = vs_fixed["delta"] > 0, vs_free["delta"] > 0
+        if above_fixed and above_free:
+            return (f"it scores above both {a['fixed']} and {a['free']}: {a['like_fixed']}, and with the change the TARC-i "
+                    f"does better than {a['fixed']}")
+        if not above_fixed and not above_free:
+            return f"it scores below both {a['fixed']} and {a['free']}: the change itself costs reward"
+        return f"it lies between {a['free']} and {a['fixed']}: it recovers part of the difference, both parts matter"
     return f"it differs from neither {a['fixed']} nor {a['free']} at these seeds: undecided"
 
 

@@ -95,7 +95,10 @@ def _record(method: str, group: str, seed: int, train_starts: float, eval_starts
 @pytest.mark.parametrize("pinned, reading", [
     ((139.5, 140.2, 141.1, 138.8), "scores like PPO-7.5Hz and differs from TARC-4: choosing the hold"),
     ((121.5, 122.6, 120.3, 123.1), "scores like TARC-4 and differs from PPO-7.5Hz: the rest of the formulation"),
-    ((130.5, 131.0, 130.1, 131.4), "differs from both PPO-7.5Hz and TARC-4"),
+    ((130.5, 131.0, 130.1, 131.4), "lies between TARC-4 and PPO-7.5Hz: it recovers part of the difference"),
+    ((145.5, 146.0, 145.1, 146.4), "scores above both PPO-7.5Hz and TARC-4: choosing the hold (its exploration and "
+                                   "entropy) is what costs the reward, and with the change the TARC-i does better than PPO-7.5Hz"),
+    ((110.5, 111.0, 110.1, 111.4), "scores below both PPO-7.5Hz and TARC-4: the change itself costs reward"),
 ])
 def test_pinned_hold_ablation_is_read_against_the_free_tarc_and_the_fixed_rate(pinned, reading):
     recs = ([_record("TARC-4", "main", s, v, 85.0, 7.5) for s, v in enumerate((120.0, 121.0, 122.0, 123.0))]
