@@ -27,8 +27,8 @@ other seeds of 1. and 2.):
 4. paper study: targeted seed-0 probes of the hard constraint, and ablations over seeds 0-4 that tell
    why TARC-4 trails PPO-7.5Hz at the rate it settles at: TARC-4 with its hold pinned at 4
    (``--pin-hold``), TARC-4 whose hold starts at 4 (``--init-hold 4``), TARC-4 whose hold head has its
-   own network (``--separate-hold-net``), and TARC-5 / TARC-10 with their own hold networks, tested
-   for the paper's parity claims as the main TARC-i are (``--only ablation`` starts them; they are last
+   own network (``--separate-hold-net``), and TARC-5 / TARC-10 / TARC-3 / TARC-9 with their own hold
+   networks, tested for the paper's parity claims as the main TARC-i are (``--only ablation`` starts them; they are last
    in the plan).
 
 ``aggregate`` builds the table (per-method mean and bootstrap CI over seeds; TARC-i vs its matched
@@ -77,6 +77,12 @@ its longest hold, and once lambda is 0 the task reward's weak pull does not brin
 below TARC-10's free ratio (K = 0.15)."""
 
 
+MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
+           "TARC-9": "PPO-7.5Hz"}
+"""Matched fixed rates: the paper pairs TARC-4 with 10 Hz and TARC-5 with 7.5 Hz (appendix C); TARC-10
+(paper: ~4 Hz) has no slower baseline, so it is compared with the slowest one, 7.5 Hz; TARC-3 and TARC-9 (the
+authors' TARC-4 and TARC-10 ranges) like the runs they stand for."""
+
 class Ablation(NamedTuple):
     """A targeted run, over the main seeds, that removes one part of a TARC-i: read against the TARC-i
     (``free``) and the fixed rate it settles at or is matched with (``fixed``). ``about`` says what it keeps and
@@ -117,24 +123,20 @@ ABLATIONS = (Ablation("TARC-4-pinned", "TARC-4 pinned", dict(variant="tarc", max
                       "separate networks do not recover the reward: the cost lies in sampling the hold (or its entropy "
                       "term), not in features shared with the action", ("PPO-10Hz", "PPO-30Hz")),
              *(Ablation(f"TARC-{i}-ownhold", f"TARC-{i}, own hold network",
-                        dict(variant="tarc", max_hold=i, separate_hold_net=True), f"TARC-{i}", "PPO-7.5Hz",
+                        dict(variant="tarc", max_hold=i, separate_hold_net=True), f"TARC-{i}", MATCHED[f"TARC-{i}"],
                         f"is TARC-{i} with the hold head's own network (`--separate-hold-net`), as TARC-4's ablation: "
                         "whether what that recovers at TARC-4 carries to the other ranges, and the paper's parity claims "
                         "(its matched rate, PPO-30Hz) with it",
                         "with its own hold network it reaches the matched fixed rate: the shared trunk is what costs the "
                         f"reward at TARC-{i} too",
-                        f"separate networks do not recover TARC-{i}'s deficit", ("PPO-30Hz",)) for i in (5, 10)))
+                        f"separate networks do not recover TARC-{i}'s deficit", ("PPO-30Hz",)) for i in (5, 10, 3, 9)))
 """TARC-4 settles at 7.5 Hz, always its longest hold, yet trails PPO-7.5Hz at that rate. Pinned at 4: if it scores
 like PPO-7.5Hz, learning the hold costs the reward; if like TARC-4, the rest of the formulation does (the time
 feature, the query cost). Started at hold 4: whether the cost is the hold's early transient (its first ~10M env
 steps, while c dominates the reward) rather than choosing a hold at all. Own hold network: whether the cost is the
 hold head's gradients in the trunk it shares with the action head; TARC-5 and TARC-10 with their own hold networks
-carry that to the other ranges, each also tested against PPO-30Hz (the paper's parity claims)."""
-MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
-           "TARC-9": "PPO-7.5Hz"}
-"""Matched fixed rates: the paper pairs TARC-4 with 10 Hz and TARC-5 with 7.5 Hz (appendix C); TARC-10
-(paper: ~4 Hz) has no slower baseline, so it is compared with the slowest one, 7.5 Hz; TARC-3 and TARC-9 (the
-authors' TARC-4 and TARC-10 ranges) like the runs they stand for."""
+carry that to the other ranges, and TARC-3 and TARC-9 to the authors' effective ranges, each against its matched
+rate and PPO-30Hz (the paper's parity claims)."""
 PAPER_FREQ = {"TARC-4": 10.0, "TARC-5": 7.5, "TARC-10": 4.0}
 PAPER_TRAVEL_REDUCTION = 0.21
 TRAIN_SET_SEED = 777

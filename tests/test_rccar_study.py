@@ -17,8 +17,8 @@ COMMITTED = Path(study_mod.__file__).resolve().parent / "results"
 def test_paper_plan_runs_seed_zero_of_every_part_first():
     runs = plan(STUDIES["paper"])
     names = [r.name for r in runs]
-    # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the five ablations x 5 seeds
-    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 7 + 5 * 5
+    # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the seven ablations x 5 seeds
+    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 7 + 7 * 5
     first = runs[:19]
     assert {r.seed for r in first} == {0} and {r.group for r in first} == {"main", "budget", "cost", "probe"}
     probes = {r.name: r.cfg for r in runs if r.group == "probe"}
@@ -32,15 +32,18 @@ def test_paper_plan_runs_seed_zero_of_every_part_first():
     assert {r.cfg["max_hold"] for r in runs if r.method in ("TARC-3", "TARC-9")} == {3, 9}
     assert STUDIES["paper"].steps == 75_000_000 and STUDIES["paper"].envs == 2048
     ablation = [r for r in runs if r.group == "ablation"]
-    assert runs[-25:] == ablation and [r.seed for r in ablation] == [s for s in range(5) for _ in range(5)]
+    assert runs[-35:] == ablation and [r.seed for r in ablation] == [s for s in range(5) for _ in range(7)]
     assert ablation[0].cfg == dict(variant="tarc", max_hold=4, pin_hold=True, seed=0)
     assert ablation[1].name == "TARC-4-init4_s0" and ablation[1].cfg == dict(variant="tarc", max_hold=4, init_hold=4,
                                                                                seed=0)
     assert ablation[2].name == "TARC-4-ownhold_s0" and ablation[2].cfg == dict(variant="tarc", max_hold=4,
                                                                                  separate_hold_net=True, seed=0)
-    # TARC-5 and TARC-10 with their own hold networks: the same option at the other ranges
-    assert [(r.name, r.cfg["max_hold"]) for r in ablation[3:5]] == [("TARC-5-ownhold_s0", 5), ("TARC-10-ownhold_s0", 10)]
-    assert all(r.cfg["separate_hold_net"] for r in ablation[2:5])
+    # TARC-5 and TARC-10 with their own hold networks: the same option at the other ranges; TARC-3, TARC-9: the authors'
+    assert [(r.name, r.cfg["max_hold"]) for r in ablation[3:7]] == [
+        ("TARC-5-ownhold_s0", 5), ("TARC-10-ownhold_s0", 10), ("TARC-3-ownhold_s0", 3), ("TARC-9-ownhold_s0", 9)]
+    assert all(r.cfg["separate_hold_net"] for r in ablation[2:7])
+    matched = {a.method: a.fixed for a in study_mod.ABLATIONS}
+    assert matched["TARC-3, own hold network"] == "PPO-10Hz" and matched["TARC-9, own hold network"] == "PPO-7.5Hz"
     cpu = [r.name for r in plan(STUDIES["cpu"])]
     assert "TARC-3_s0" not in cpu and len(cpu) == 6 * 5 + 4 + 4
 
