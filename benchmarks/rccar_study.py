@@ -386,9 +386,9 @@ def _ablations(recs: list[dict[str, Any]], study: Study) -> list[dict[str, Any]]
             runs = {m: [r[key] for r in recs if r["method"] == m and r["group"] in ("main", "ablation") and key in r]
                     for m in (a.method, a.free, a.fixed, *a.also)}
             reward = {m: [e["unpenalized_reward"] for e in v] for m, v in runs.items()}
-            sets[key] = {"table": {m: {"unpenalized_reward": seed_summary(reward[m]) if v else None,
-                                       "control_frequency_hz": seed_summary([e["control_frequency_hz"] for e in v])
-                                       if v else None} for m, v in runs.items()},
+            sets[key] = {"table": {m: {k: seed_summary([e[k] for e in v]) if v else None
+                                       for k in ("unpenalized_reward", "control_frequency_hz", "throttle_travel")}
+                                   for m, v in runs.items()},
                          "comparisons": {f"{a.method} vs {b}": compare(reward[a.method], reward[b])
                                          for b in (a.fixed, a.free, *a.also)}}
         out.append({"method": a.method, "free": a.free, "fixed": a.fixed, "also": list(a.also), "config": a.cfg,
@@ -440,14 +440,19 @@ def _settle_line(a: dict[str, Any]) -> list[str]:
     return [line, ""]
 
 
-def _parity(a: dict[str, Any], comparisons: dict[str, Any]) -> str:
-    """The paper's parity claims for an ablation tested against further baselines: TOST at 5 % of each one's mean."""
+def _parity(a: dict[str, Any], st: dict[str, Any]) -> str:
+    """The paper's claims for an ablation tested against further baselines, on one evaluation set: TOST at 5 % of
+    each one's mean, and its throttle travel against PPO-30Hz's (ratio of means)."""
     said = []
     for b in a.get("also", []):
-        c = comparisons.get(f"{a['method']} vs {b}", {})
+        c = st["comparisons"].get(f"{a['method']} vs {b}", {})
         if "tost_p" in c:
             said.append(f"{'shown' if c['tost_p'] < 0.05 else 'not shown'} equivalent to {b} within 5% "
                         f"(TOST p = {c['tost_p']:.3f})")
+    own, ref = (st["table"].get(m, {}).get("throttle_travel") for m in (a["method"], "PPO-30Hz"))
+    if "PPO-30Hz" in a.get("also", []) and own and ref and ref["mean"] > 0:
+        said.append(f"throttle travel {own['mean'] / ref['mean']:.2f} of PPO-30Hz's (paper, hardware: "
+                    f"{1 - PAPER_TRAVEL_REDUCTION:.2f})")
     return f" Parity: {'; '.join(said)}." if said else ""
 
 
@@ -619,13 +624,15 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
         out += [f"## Ablation: {a['method']}, against {a['free']} and {a['fixed']}", "",
                 f"{a['method']} {a['about']}.", "",
                 *_settle_line(a),
-                "| evaluation set | method | seeds | unpenalised | control freq (Hz) |", "|---|---|---|---|---|"]
+                "| evaluation set | method | seeds | unpenalised | control freq (Hz) | throttle travel |",
+                "|---|---|---|---|---|---|"]
         for key, st in a["sets"].items():
             for m, r in st["table"].items():
-                u, f = r["unpenalized_reward"], r["control_frequency_hz"]
+                u, f, t = r["unpenalized_reward"], r["control_frequency_hz"], r.get("throttle_travel")
                 band = f" [{fmt(u['ci'][0])}, {fmt(u['ci'][1])}]" if u and len(u["seeds"]) > 1 else ""
                 out.append(f"| {SET_NAMES[key]} | {m} | {len(u['seeds']) if u else 0} | "
-                           + (f"{fmt(u['mean'])}{band} | {fmt(f['mean'])} |" if u else "- | - |"))
+                           + (f"{fmt(u['mean'])}{band} | {fmt(f['mean'])} | {fmt(t['mean']) if t else '-'} |"
+                              if u else "- | - | - |"))
         out.append("")
         for key, st in a["sets"].items():
             tests = []
@@ -634,7 +641,7 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
                              f"permutation p = {c['permutation_p']:.3f}, TOST p = {c['tost_p']:.3f}"
                              if "delta" in c else f"{name}: too few seeds")
             out.append(f"- **{SET_NAMES[key]}**: {'; '.join(tests)}. Reading: {_ablation_reading(a, key)}."
-                       + _parity(a, st["comparisons"]))
+                       + _parity(a, st))
         out.append("")
     out += [f"Learning curves: `{study.out('learning_curves.png').name}`; one evaluation episode per method (seed 0): "
             f"`{study.runs.name}/<method>_s0.png`.", ""]

@@ -87,7 +87,7 @@ def test_status_lists_the_chosen_runs_against_the_committed_records(tmp_path, ca
 
 
 def _record(method: str, group: str, seed: int, train_starts: float, eval_starts: float, hz: float) -> dict:
-    ev = lambda u: {"unpenalized_reward": u, "control_frequency_hz": hz}  # noqa: E731
+    ev = lambda u: {"unpenalized_reward": u, "control_frequency_hz": hz, "throttle_travel": 9.0}  # noqa: E731
     # training query rate per iteration: the free TARC-4 of seed s samples shorter holds until iteration 3 + s
     q = [400.0 if method == "TARC-4" and i < 2 + seed else 250.0 for i in range(10)]
     curve = [{"env_steps": 1_000_000 * (i + 1), "queries_per_1000_steps": v} for i, v in enumerate(q)]
@@ -169,8 +169,9 @@ def test_own_hold_network_ablations_are_tested_for_the_papers_parity_claims():
     st = a["sets"]["eval_train_starts"]
     assert set(st["comparisons"]) == {f"TARC-5, own hold network vs {b}" for b in ("PPO-7.5Hz", "TARC-5", "PPO-30Hz")}
     assert st["table"]["PPO-30Hz"]["unpenalized_reward"]["seeds"] == [144.0, 145.0, 146.0, 145.5]
-    parity = study_mod._parity(a, st["comparisons"])
+    parity = study_mod._parity(a, st)
     tost = st["comparisons"]["TARC-5, own hold network vs PPO-30Hz"]["tost_p"]
-    assert tost < 0.05 and parity == f" Parity: shown equivalent to PPO-30Hz within 5% (TOST p = {tost:.3f})."
+    assert tost < 0.05 and parity == (f" Parity: shown equivalent to PPO-30Hz within 5% (TOST p = {tost:.3f}); "
+                                      "throttle travel 1.00 of PPO-30Hz's (paper, hardware: 0.79).")
     # the ablations without further baselines say nothing about parity
-    assert study_mod._parity({**a, "also": []}, st["comparisons"]) == ""
+    assert study_mod._parity({**a, "also": []}, st) == ""
