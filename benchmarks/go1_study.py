@@ -408,6 +408,22 @@ def _free_probe(s: dict[str, Any], steps: int | None = None) -> dict[str, Any] |
     return next((r for r in free if steps is None or r["steps"] == steps), None)
 
 
+def _own_hold_reading(own: dict[str, Any], shared: dict[str, Any] | None) -> str:
+    """What the own-hold-network probe says against TARC-4 of the same seed with the shared trunk (falls >= 50%:
+    it does not walk)."""
+    if shared is None:
+        return "TARC-4 with the shared trunk at this seed and budget is not recorded yet."
+    if own["fall_fraction"] < 0.5 <= shared["fall_fraction"]:
+        return ("It walks where the shared trunk falls: the cost's pull on the hold, through the features it shares "
+                "with the actions, is what stops them learning to walk.")
+    if own["fall_fraction"] >= 0.5 and shared["fall_fraction"] >= 0.5:
+        return (f"Both still fall: the own hold network learns faster (training episode return "
+                f"{own['final_train_return']:.3f} against {shared['final_train_return']:.3f}) but does not avoid the "
+                "collapse at this budget, where the query cost outweighs the still clipped task reward whatever network "
+                "holds; ramping c in does (the warm-up chain).")
+    return "The shared trunk does not fall more than the own hold network here: the trunk is not what makes TARC-4 fall."
+
+
 def _write_note(s: dict[str, Any]) -> None:
     t = s["table"]
     cell = lambda m, k, d=2: (f"{fmt(t[m][k]['mean'], d)} [{fmt(t[m][k]['ci'][0], d)}, "  # noqa: E731
@@ -527,8 +543,7 @@ def _write_note(s: dict[str, Any]) -> None:
                     f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps"
                     + (f"; TARC-4 with the shared trunk, the same seed, after {shared['env_steps']:,}: "
                        f"{shared['unpenalized_reward']:.2f}, {100 * shared['fall_fraction']:.0f}% falls" if shared else "")
-                    + ". A separate hold network that walks where the shared trunk falls says the cost's pull on the "
-                    "hold, through the shared features, is what stops the actions learning to walk."]
+                    + f". {_own_hold_reading(r, shared)}"]
     if s.get("long"):
         out += ["", "## Longer runs", "",
                 "Each longer run trains its main run's seed and settings on to the longer budget (from that run's "

@@ -132,7 +132,11 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     # the own hold network is read against TARC-4 of the same seed with the shared trunk
     assert ("With its own hold network (TARC-4 own hold network, seed 1, c = 0.005 from the start, no warm-up), after "
             "6,000 env steps: 26.00 unpenalised, 0% falls, 280 queries / 1000 steps; TARC-4 with the shared trunk, the "
-            "same seed, after 6,000: 30.00, 0% falls.") in md
+            "same seed, after 6,000: 30.00, 0% falls. The shared trunk does not fall more") in md
+    fell = {"fall_fraction": 1.0, "final_train_return": 0.3}
+    assert study._own_hold_reading({"fall_fraction": 0.2}, fell).startswith("It walks where the shared trunk falls")
+    assert study._own_hold_reading({**fell, "final_train_return": 0.7}, fell).startswith(
+        "Both still fall: the own hold network learns faster (training episode return 0.700 against 0.300)")
     assert (tmp_path / "go1_learning_curves.png").stat().st_size > 0 and (tmp_path / "go1_budget.png").stat().st_size > 0
     # the longer run is reported apart, next to its main run at the main budget, and kept out of the table
     assert len(s["table"]["TARC-4"]["unpenalized_reward"]["seeds"]) == 3
