@@ -462,6 +462,11 @@ def _ablation_reading(a: dict[str, Any], key: str) -> str:
     vs_fixed, vs_free = c[f"{a['method']} vs {a['fixed']}"], c[f"{a['method']} vs {a['free']}"]
     if "permutation_p" not in vs_fixed or "permutation_p" not in vs_free:
         return "each of the three needs >= 2 seeds for a test"
+    # the exact permutation test cannot go below 1 / C(n1 + n2, n1): with fewer seeds "no difference" says nothing
+    short = [f"{b} ({c['n'][0]} against {c['n'][1]} seeds: p >= {1 / math.comb(sum(c['n']), c['n'][0]):.2f})"
+             for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free)) if 1 / math.comb(sum(c["n"]), c["n"][0]) >= 0.05]
+    if short:
+        return f"too few seeds for a test at 5% against {' and '.join(short)}: undecided"
     like_fixed, like_free = vs_fixed["permutation_p"] >= 0.05, vs_free["permutation_p"] >= 0.05
     if like_fixed and not like_free:
         return f"it scores like {a['fixed']} and differs from {a['free']}: {a['like_fixed']}"

@@ -173,5 +173,12 @@ def test_own_hold_network_ablations_are_tested_for_the_papers_parity_claims():
     tost = st["comparisons"]["TARC-5, own hold network vs PPO-30Hz"]["tost_p"]
     assert tost < 0.05 and parity == (f" Parity: shown equivalent to PPO-30Hz within 5% (TOST p = {tost:.3f}); "
                                       "throttle travel 1.00 of PPO-30Hz's (paper, hardware: 0.79).")
+    # 4 against 4 seeds can reach p < 0.05 (1 / 70); 2 against 4 and 2 against 3 cannot, so the reading waits
+    assert "too few seeds" not in study_mod._ablation_reading(a, "eval_train_starts")
+    few = study_mod._ablations([r for r in recs if not (r["group"] == "ablation" and r["seed"] >= 2)
+                                and not (r["method"] == "TARC-5" and r["seed"] == 3)], STUDIES["paper"])[0]
+    assert study_mod._ablation_reading(few, "eval_train_starts") == (
+        "too few seeds for a test at 5% against PPO-7.5Hz (2 against 4 seeds: p >= 0.07) and TARC-5 (2 against 3 "
+        "seeds: p >= 0.10): undecided")
     # the ablations without further baselines say nothing about parity
     assert study_mod._parity({**a, "also": []}, st) == ""
