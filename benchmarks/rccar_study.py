@@ -442,9 +442,10 @@ def _settle_line(a: dict[str, Any]) -> list[str]:
 
 def _parity(a: dict[str, Any], st: dict[str, Any]) -> str:
     """The paper's claims for an ablation tested against further baselines, on one evaluation set: TOST at 5 % of
-    each one's mean, and its throttle travel against PPO-30Hz's (ratio of means)."""
+    the mean of its fixed rate and of each further baseline, and its throttle travel against PPO-30Hz's (ratio of
+    means). Ablations without further baselines are not read for parity."""
     said = []
-    for b in a.get("also", []):
+    for b in ([a["fixed"], *a["also"]] if a.get("also") else []):
         c = st["comparisons"].get(f"{a['method']} vs {b}", {})
         if "tost_p" in c:
             said.append(f"{'shown' if c['tost_p'] < 0.05 else 'not shown'} equivalent to {b} within 5% "

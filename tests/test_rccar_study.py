@@ -171,8 +171,10 @@ def test_own_hold_network_ablations_are_tested_for_the_papers_parity_claims():
     assert st["table"]["PPO-30Hz"]["unpenalized_reward"]["seeds"] == [144.0, 145.0, 146.0, 145.5]
     parity = study_mod._parity(a, st)
     tost = st["comparisons"]["TARC-5, own hold network vs PPO-30Hz"]["tost_p"]
-    assert tost < 0.05 and parity == (f" Parity: shown equivalent to PPO-30Hz within 5% (TOST p = {tost:.3f}); "
-                                      "throttle travel 1.00 of PPO-30Hz's (paper, hardware: 0.79).")
+    fixed = st["comparisons"]["TARC-5, own hold network vs PPO-7.5Hz"]["tost_p"]
+    assert tost < 0.05 and fixed < 0.05 and parity == (
+        f" Parity: shown equivalent to PPO-7.5Hz within 5% (TOST p = {fixed:.3f}); shown equivalent to PPO-30Hz "
+        f"within 5% (TOST p = {tost:.3f}); throttle travel 1.00 of PPO-30Hz's (paper, hardware: 0.79).")
     # 4 against 4 seeds can reach p < 0.05 (1 / 70); 2 against 4 and 2 against 3 cannot, so the reading waits
     assert "too few seeds" not in study_mod._ablation_reading(a, "eval_train_starts")
     few = study_mod._ablations([r for r in recs if not (r["group"] == "ablation" and r["seed"] >= 2)
