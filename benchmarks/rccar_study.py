@@ -445,13 +445,13 @@ def _parity(a: dict[str, Any], st: dict[str, Any]) -> str:
     the mean of its fixed rate and of each further baseline, and its throttle travel against PPO-30Hz's (ratio of
     means). Ablations without further baselines are not read for parity."""
     said = []
-    for b in ([a["fixed"], *a["also"]] if a.get("also") else []):
+    for b in ([a["fixed"], *a["also"]] if a["also"] else []):
         c = st["comparisons"].get(f"{a['method']} vs {b}", {})
         if "tost_p" in c:
             said.append(f"{'shown' if c['tost_p'] < 0.05 else 'not shown'} equivalent to {b} within 5% "
                         f"(TOST p = {c['tost_p']:.3f})")
     own, ref = (st["table"].get(m, {}).get("throttle_travel") for m in (a["method"], "PPO-30Hz"))
-    if "PPO-30Hz" in a.get("also", []) and own and ref and ref["mean"] > 0:
+    if "PPO-30Hz" in a["also"] and own and ref and ref["mean"] > 0:
         said.append(f"throttle travel {own['mean'] / ref['mean']:.2f} of PPO-30Hz's (paper, hardware: "
                     f"{1 - PAPER_TRAVEL_REDUCTION:.2f})")
     return f" Parity: {'; '.join(said)}." if said else ""
@@ -464,8 +464,9 @@ def _ablation_reading(a: dict[str, Any], key: str) -> str:
     if "permutation_p" not in vs_fixed or "permutation_p" not in vs_free:
         return "each of the three needs >= 2 seeds for a test"
     # the exact permutation test cannot go below 1 / C(n1 + n2, n1): with fewer seeds "no difference" says nothing
-    short = [f"{b} ({c['n'][0]} against {c['n'][1]} seeds: p >= {1 / math.comb(sum(c['n']), c['n'][0]):.2f})"
-             for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free)) if 1 / math.comb(sum(c["n"]), c["n"][0]) >= 0.05]
+    floor = {b: 1 / math.comb(sum(c["n"]), c["n"][0]) for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free))}
+    short = [f"{b} ({c['n'][0]} against {c['n'][1]} seeds: p >= {floor[b]:.2f})"
+             for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free)) if floor[b] >= 0.05]
     if short:
         return f"too few seeds for a test at 5% against {' and '.join(short)}: undecided"
     like_fixed, like_free = vs_fixed["permutation_p"] >= 0.05, vs_free["permutation_p"] >= 0.05
