@@ -49,11 +49,14 @@ METHODS: tuple[tuple[str, str, dict[str, Any]], ...] = (
 PROBES: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("DSRL QF=20, critic pair", "DSRL-QF20-pair", dict(dsrl=True, qf=20, sac=dict(critic_reduction="pair"))),
     ("DSRL QF=20, critic lcb", "DSRL-QF20-lcb", dict(dsrl=True, qf=20, sac=dict(critic_reduction="lcb"))),
+    ("TARC c=20, own length network", "TARC-c20-ownlength", dict(cost=20.0, policy=dict(separate_length_net=True))),
 )
 """Targeted seed-0 runs against the baseline's seed 0, reported apart from the tables: the critic's
 pessimism. DSRL averages its 10 critics; at 20 updates per decision and a sparse success, the mean
 can run far above the returns the policy gets (``benchmarks.vla_diagnostics``). ``pair`` takes the
-min of a random pair of critics in the TD target (REDQ), ``lcb`` the mean minus one std."""
+min of a random pair of critics in the TD target (REDQ), ``lcb`` the mean minus one std. And the actor's
+shape: TARC with the chunk-length head on its own network (``--separate-length-net``), which on the RC
+car lifted TARC-4 and TARC-5 to their fixed rates' reward."""
 PROBE_NOTE = ("Each against the baseline's seed 0 at the same checkpoints (same seed, same evaluation episodes); "
               "one seed each: a lead to follow with more seeds, not a result.")
 PAPER = {"pi0_call_reduction_vs_qf20": 0.38, "success_qf20": "0.96-1.0 (appendix, three tasks)"}

@@ -113,6 +113,16 @@ class SquashedNormal:
         self.std = log_std.exp()
         self.scale = torch.as_tensor(scale, dtype=mean.dtype, device=mean.device)
 
+    @classmethod
+    def concat(cls, parts: Sequence["SquashedNormal"]) -> "SquashedNormal":
+        """The joint of independent parts over their concatenated dims (e.g. heads on separate networks):
+        its per-dim log-probabilities, samples and mode are the parts' side by side."""
+        out = cls.__new__(cls)
+        out.mean = torch.cat([p.mean for p in parts], dim=-1)
+        out.std = torch.cat([p.std for p in parts], dim=-1)
+        out.scale = torch.cat([p.scale.expand(p.mean.shape[-1:]) for p in parts])
+        return out
+
     def rsample_dims(self, generator: torch.Generator | None = None, eps: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Reparameterised sample and its log-probability per dimension (same shape as the sample).
 

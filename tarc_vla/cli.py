@@ -78,7 +78,8 @@ def _parser() -> argparse.ArgumentParser:
     add_flags(m, BudgetConfig, "train.budget.", ("cost", "k", "dual_lr"))
     add_flags(m, TarcConfig, "train.policy.", ("fixed_length",))
     add_flags(m, TrainConfig, "train.", ("dsrl",))
-    add_flags(m, TarcConfig, "train.policy.", ("l_min", "l_max", "noise_shape", "encoder", "init_std", "warmup_noise"))
+    add_flags(m, TarcConfig, "train.policy.", ("l_min", "l_max", "separate_length_net", "noise_shape", "encoder", "init_std",
+                                              "warmup_noise"))
     add_flags(m, TrainConfig, "train.", ("reward_units",))
     r = t.add_argument_group("run")
     add_flags(r, TrainConfig, "train.", ("steps", "eval_every", "eval_episodes", "envs", "eval_envs", "seed", "out"))

@@ -33,6 +33,7 @@ def _run(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
         (["train", "--l-max", "51"], "--l-max 51 is outside [1, 50]"),
         (["train", "--qf", "80"], "--qf 80 is outside [1, 50]"),
         (["train", "--qf", "20", "--budget", "0.5"], "cannot be combined with --qf"),
+        (["train", "--qf", "20", "--separate-length-net"], "--separate-length-net needs the chunk-length head"),
         (["train", "--envs", "0"], "--envs must be a positive integer, got 0"),
         (["train", "--base", "./no/such/pi0"], "--base folder ./no/such/pi0 does not exist"),
         (["train", "--utd", "0"], "utd must be a positive integer, got 0"),

@@ -99,6 +99,43 @@ def test_chunk_length_head_has_its_own_temperature_and_target():
     assert "entropy_length" in out
 
 
+def _grad_norm(module: torch.nn.Module) -> float:
+    return float(sum(p.grad.abs().sum() for p in module.parameters() if p.grad is not None))
+
+
+def test_separate_length_net_keeps_the_length_gradients_out_of_the_noise_network(tmp_path):
+    """Shared actor: the gradient of L's log-probability reaches the noise trunk and encoder. With its own
+    network none does, the noise dims' log-probability reaches nothing of L's network, and the joint has
+    the shared actor's shape, bounds and entropy groups; it saves and loads in lerobot's layout."""
+    shared, own = _policy(), _policy(separate_length_net=True)
+    assert shared.actor.length_net is None and own.actor.length_net is not None
+    for pol, separate in ((shared, False), (own, True)):
+        a, logp = pol.actor(_obs(16)).rsample_dims(torch.Generator().manual_seed(0))
+        assert a.shape == logp.shape == (16, 33)
+        assert a[:, :32].abs().max() <= 1.0 and a[:, 32].abs().max() <= 1.0
+        pol.actor.zero_grad()
+        logp[:, 32].sum().backward(retain_graph=True)
+        into_noise = _grad_norm(pol.actor.trunk) + _grad_norm(pol.actor.encoder)
+        assert (into_noise == 0.0) == separate, (separate, into_noise)
+        if separate:
+            assert _grad_norm(pol.actor.length_net) > 0.0
+            pol.actor.zero_grad()
+            logp[:, :32].sum().backward()
+            assert _grad_norm(pol.actor.length_net) == 0.0 and _grad_norm(pol.actor.trunk) > 0.0
+    cfg = TrainConfig(policy=own.config)
+    cfg.sac.compile = False
+    sac = SAC(own.actor, own.critic, 33, cfg.sac, seed=0, groups=entropy_groups(cfg))
+    out = sac.update(_batch(32, 33))
+    assert math.isfinite(float(out["entropy_length"])) and math.isfinite(float(out["actor_loss"]))
+    own.save_pretrained(tmp_path)
+    loaded = TarcPolicy.from_pretrained(tmp_path, config=TarcConfig.from_pretrained(tmp_path))
+    assert loaded.config.separate_length_net and loaded.actor.length_net is not None
+    obs = _obs(4, seed=5)
+    assert torch.equal(own.decide(obs).action, loaded.decide(obs).action)
+    with pytest.raises(ValueError, match="--separate-length-net needs the chunk-length head"):
+        TarcConfig(base="tiny", device="cpu", fixed_length=20, separate_length_net=True)
+
+
 # ------------------------------------------------------------------ critic reductions
 def test_pair_reduction_is_the_min_of_two_target_members():
     pol = _policy(fixed_length=20)

@@ -66,7 +66,8 @@ def test_plan_starts_every_method_before_the_next_seed():
     modes = {r.method: r.mode for r in runs}
     assert modes["DSRL QF=20"] == {"dsrl": True, "qf": 20} and modes["TARC K=0.03"] == {"budget": 0.03}
     probes = [r for r in runs if r.probe]  # the targeted runs come last, seed 0 only, and not without seed 0
-    assert runs[-len(probes):] == probes and [r.name for r in probes] == ["DSRL-QF20-pair_s0", "DSRL-QF20-lcb_s0"]
+    assert runs[-len(probes):] == probes and [r.name for r in probes] == ["DSRL-QF20-pair_s0", "DSRL-QF20-lcb_s0",
+                                                                   "TARC-c20-ownlength_s0"]
     assert not any(r.probe for r in vla_study.plan([1, 2]))
 
 
@@ -80,6 +81,8 @@ def test_a_probe_changes_only_its_sac_setting(tmp_path):
     assert base.sac.critic_reduction == "mean" and pair.sac.critic_reduction == "pair"
     assert (pair.sac.utd, pair.sac.batch_size, pair.sac.warmup) == (3, 8, 5) and pair.dsrl and pair.policy.fixed_length == 20
     assert runs["DSRL-QF20-pair_s0"].mode["sac"] == {"critic_reduction": "pair"}  # the plan itself is not consumed
+    own = vla_study.train_config(runs["TARC-c20-ownlength_s0"], args, tmp_path)
+    assert own.policy.separate_length_net and own.policy.fixed_length is None and own.budget.cost == 20.0
     spread = vla_study.Run("x_s0", "x", 0, {"dsrl": True, "qf": 20, "policy": {"init_std": 0.25}}, probe=True)
     cfg = vla_study.train_config(spread, args, tmp_path)
     assert cfg.policy.init_std == 0.25 and cfg.policy.noise_shape == "tiled" and cfg.policy.fixed_length == 20

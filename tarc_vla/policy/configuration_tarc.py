@@ -81,6 +81,9 @@ class TarcConfig(PreTrainedConfig):
         l_min, l_max: range of L, the number of chunk actions executed before re-querying pi0.
         fixed_length: set for the fixed-query-frequency baseline (QF, DSRL): L is constant and
             the head is absent (``None`` = adaptive).
+        separate_length_net: the chunk-length head gets its own encoder and MLP (of the actor's
+            sizes) instead of sharing the noise head's, so the gradients of L's log-probability and
+            of its entropy never reach the noise features (an ablation; off: one actor network).
 
     Observation encoder:
         encoder: ``"cnn"``: DSRL's 64x64 agentview CNN (4 conv 3x3, 32 channels, strides 2,1,1,1,
@@ -112,6 +115,8 @@ class TarcConfig(PreTrainedConfig):
     l_max: int = setting(50, "longest chunk length L (<= pi0's chunk size)")
     fixed_length: int | None = setting(None, "fixed query frequency: execute N actions, re-query (no chunk-length "
                                        "head)", flag="qf", metavar="N")
+    separate_length_net: bool = setting(False, "give the chunk-length head its own encoder and MLP instead of "
+                                        "sharing the noise head's (L's gradients then never reach the noise features)")
 
     encoder: str = setting("cnn", "steering observation: 64x64 agentview CNN, or pi0's prefix features",
                            choices=ENCODERS)
@@ -162,6 +167,9 @@ class TarcConfig(PreTrainedConfig):
                 raise ValueError(f"{flag_of(TarcConfig, name)} {v} is outside [1, {self.chunk_size}] (pi0's chunk size)")
         if self.l_min > self.l_max:
             raise ValueError(f"--l-min {self.l_min} is larger than --l-max {self.l_max}; need l-min <= l-max")
+        if self.separate_length_net and not self.adaptive:
+            raise ValueError(f"--separate-length-net needs the chunk-length head, which --qf {self.fixed_length} "
+                             "removes; drop one of the two")
         if not self.action_magnitude > 0:
             raise ValueError(f"action_magnitude must be > 0, got {self.action_magnitude}")
         if not (math.isfinite(self.init_std) and self.init_std > 0):

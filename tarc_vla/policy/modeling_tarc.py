@@ -15,7 +15,8 @@ DSRL code path is unchanged when L is fixed (the dim is simply absent). The exec
 *rounded* L: the replay stores the quantised ``l`` and the critic always evaluates the quantised
 value, so Q(s, noise, L) is a function of the L actually run. In the actor update the rounding is a
 straight-through estimator (forward: quantised, backward: identity), which lets the critic's
-gradient in ``l`` move the head between neighbouring integers.
+gradient in ``l`` move the head between neighbouring integers. ``separate_length_net`` keeps the one
+distribution but computes L's dim on its own encoder and MLP (an ablation of the shared features).
 
 ``TarcPolicy`` is a lerobot ``PreTrainedPolicy`` (type ``"tarc"``): ``select_action`` executes the
 adaptive schedule (pi0 is re-queried only when the chosen L actions are used up) and the weights
@@ -188,20 +189,33 @@ class SteeringEncoder(nn.Module):
 
 
 class SteeringActor(nn.Module):
-    """Encoder -> MLP (3x128) -> squashed Gaussian over ``[noise (scaled by action_magnitude), l]``."""
+    """Encoder -> MLP (3x128) -> squashed Gaussian over ``[noise (scaled by action_magnitude), l]``.
+
+    With ``separate_length_net`` the ``l`` dim comes from its own encoder -> MLP -> one-dim head, and the
+    distribution is the joint of the two (:meth:`SquashedNormal.concat`): the same action, log-probability
+    per dim and entropy groups, with no parameter shared between the noise and the chunk length.
+    """
 
     def __init__(self, cfg: TarcConfig):
         super().__init__()
+        own_length = cfg.adaptive and cfg.separate_length_net
         self.encoder = SteeringEncoder(cfg)
         self.trunk = mlp(self.encoder.out_dim, cfg.actor_hidden)
-        scale = torch.full((cfg.steering_action_dim,), float(cfg.action_magnitude))
-        if cfg.adaptive:
+        dim = cfg.noise_numel if own_length else cfg.steering_action_dim
+        scale = torch.full((dim,), float(cfg.action_magnitude))
+        if cfg.adaptive and not own_length:
             scale[-1] = 1.0  # the chunk-length coordinate lives in [-1, 1]
-        self.head = TanhGaussianHead(cfg.actor_hidden[-1], cfg.steering_action_dim, scale, cfg.log_std_min, cfg.log_std_max,
-                                     init_std=cfg.init_std)
+        head = dict(log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max, init_std=cfg.init_std)
+        self.head = TanhGaussianHead(cfg.actor_hidden[-1], dim, scale, **head)
+        self.length_net = None
+        if own_length:
+            encoder = SteeringEncoder(cfg)
+            self.length_net = nn.Sequential(encoder, mlp(encoder.out_dim, cfg.actor_hidden),
+                                            TanhGaussianHead(cfg.actor_hidden[-1], 1, 1.0, **head))
 
     def forward(self, obs: dict[str, Tensor]) -> SquashedNormal:
-        return self.head(self.trunk(self.encoder(obs)))
+        dist = self.head(self.trunk(self.encoder(obs)))
+        return dist if self.length_net is None else SquashedNormal.concat([dist, self.length_net(obs)])
 
 
 class SteeringCritic(nn.Module):
