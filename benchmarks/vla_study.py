@@ -229,25 +229,27 @@ def progress_lines(partials: list[dict[str, Any]]) -> list[str]:
 
 
 def probe_lines(probes: list[dict[str, Any]], baseline: dict[str, Any] | None) -> list[str]:
-    """The note's section on the finished targeted runs (PROBES): every checkpoint, sampled and mode,
-    beside the baseline's seed-0 run (finished or in progress) at the same checkpoint."""
+    """The note's section on the finished targeted runs (PROBES): every checkpoint, sampled and mode, with
+    the sampled policy's pi0 calls per episode and mean chunk length, beside the baseline's seed-0 run
+    (finished or in progress) at the same checkpoint."""
     if not probes:
         return []
     ref = {c["env_steps"] // 1000: c for c in (baseline or {}).get("checkpoints", [])}
 
-    def cells(c: dict[str, Any] | None) -> str:
+    def cells(c: dict[str, Any] | None) -> str:  # success sampled | mode | pi0 calls per episode (sampled)
         if c is None:
-            return "- | -"
-        return f"{c['success_rate']:.2f} | {fmt(c.get('deterministic_eval', {}).get('success_rate', math.nan))}"
+            return "- | - | -"
+        return (f"{c['success_rate']:.2f} | {fmt(c.get('deterministic_eval', {}).get('success_rate', math.nan))} | "
+                f"{c['pi0_calls_per_episode']:.1f}")
 
     changed = {m: ", ".join(f"{k} = {v}" for part in ("sac", "policy") for k, v in mode.get(part, {}).items())
                for m, _, mode in PROBES}
     out = ["## Targeted runs (seed 0)", "", PROBE_NOTE, "",
-           f"| run | setting | env steps | success, sampled | success, mode | {BASELINE} seed 0: sampled | mode |",
-           "|---|---|---|---|---|---|---|"]
+           f"| run | setting | env steps | success, sampled | success, mode | pi0 calls / episode | mean L | "
+           f"{BASELINE} seed 0: sampled | mode | pi0 calls / episode |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in probes:
         out += [f"| {r['method']} | {changed.get(r['method'], '')} | {c['env_steps']:,} | {cells(c)} | "
-                f"{cells(ref.get(c['env_steps'] // 1000))} |" for c in r["checkpoints"]]
+                f"{c['chunk_length']['mean']:.1f} | {cells(ref.get(c['env_steps'] // 1000))} |" for c in r["checkpoints"]]
     return out + [""]
 
 

@@ -172,7 +172,7 @@ def test_a_finished_probe_is_reported_beside_the_baseline_seed_and_kept_out_of_t
     assert s["methods"] == ["DSRL QF=20", "TARC c=20"] and s["runs"] == 2
     md = (results / "vla_study.md").read_text()
     assert "## Targeted runs (seed 0)" in md
-    assert "| DSRL QF=20, critic pair | critic_reduction = pair | 2,000 | 0.70 | 0.60 | 0.40 | 0.60 |" in md
+    assert "| DSRL QF=20, critic pair | critic_reduction = pair | 2,000 | 0.70 | 0.60 | 2.0 | 20.0 | 0.40 | 0.60 | 2.0 |" in md
 
 
 def test_aggregate_without_runs_says_what_to_do(results):
