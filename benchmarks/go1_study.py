@@ -24,7 +24,8 @@ The plan, started in this order (so a study cut short still has every part):
    to 10M, 20M, 30M and 40M, seed 0 being a probe), so the longer runs compare over seeds at each budget;
 6. the tight budgets K = 0.3 and 0.4 trained on to :data:`LONG_STEPS` (:data:`BUDGETS_LONG`), with TARC-4 at
    c = 0 to the same length between them (the ratio the task alone chooses there, which says which K can bind);
-7. TARC-4 with its own hold network at the paper's c, no warm-up, to :data:`LONG_STEPS` (:data:`OWN_HOLD_SEED`).
+7. TARC-4 with its own hold network at the paper's c, no warm-up, to :data:`LONG_STEPS` (:data:`OWN_HOLD_SEED`),
+   then in the warm-up chain of that seed to 10M, 20M and 30M (:data:`OWN_HOLD_CHAIN`).
 
 Each run trains with ``tarc go1 train``'s code (Playground's Go1 PPO settings, domain randomisation and
 pushes on), then is scored on the three fixed 20-s scenarios of ``robots.go1.scenarios`` (the same
@@ -103,6 +104,10 @@ OWN_HOLD_METHOD = "TARC-4 own hold network"
 :data:`LONG_STEPS` from scratch: on the RC car the hold's gradients in the trunk it shares with the action head
 are what cost TARC-4 its reward; here, does a separate hold network keep the actions learning to walk while the
 cost pushes the hold to its longest (seed 1: against ``TARC-4_s1_10M``, the same seed with the shared trunk)?"""
+OWN_HOLD_CHAIN = (10, 20, 30)
+"""The warm-up chain with the own hold network (seed :data:`OWN_HOLD_SEED`, to these millions of env steps),
+read against the shared trunk's chain of the same seed at each budget: with c ramped in, does the own hold
+network walk sooner or score higher?"""
 EVAL_EPISODES = 32
 PAPER = {"tarc_queries_per_1000": 365, "tarc_vs_ppo50_delta": -0.45, "tarc_vs_ppo20_delta": 1.93,
          "tarc_seed_rewards": (29.7, 30.6), "ppo20_seed_rewards": (21.5, 31.7)}
@@ -142,16 +147,19 @@ def plan() -> list[Run]:
     own = Run(f"TARC-4-ownhold_s{OWN_HOLD_SEED}_{LONG_STEPS // 1_000_000}M", OWN_HOLD_METHOD, "probe",
               OWN_HOLD_SEED, {**kw["TARC-4"], "separate_hold_net": True, "seed": OWN_HOLD_SEED}, LONG_STEPS)
     return (main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long + [r for s in WARM_SEEDS for r in warm_chain(s)]
-            + [tight[0], free, *tight[1:], own])
+            + [tight[0], free, *tight[1:], own, *warm_chain(OWN_HOLD_SEED, own_hold=True, budgets=OWN_HOLD_CHAIN)])
 
 
-def warm_chain(seed: int) -> list[Run]:
-    """The warm-up chain of one seed (:data:`WARM_BUDGETS`), each run continuing the one before."""
-    stem, warm = f"TARC-4_c{COST:g}_w{WARM_UP // 1_000_000}M", f"warm-up {WARM_UP // 1_000_000}M"
-    cfg = dict(variant="tarc", max_hold=4, cost=COST, cost_warmup=WARM_UP, seed=seed)
-    return [Run(f"{stem}_{n}M_s{seed}", f"TARC-4 c={COST:g} {warm}" + (f", {n}M steps" if i else ""), "probe", seed,
-                cfg, n * 1_000_000, f"{stem}_{WARM_BUDGETS[i - 1]}M_s{seed}" if i else None)
-            for i, n in enumerate(WARM_BUDGETS)]
+def warm_chain(seed: int, own_hold: bool = False, budgets: tuple[int, ...] = WARM_BUDGETS) -> list[Run]:
+    """The warm-up chain of one seed (``budgets``, millions of env steps), each run continuing the one before;
+    ``own_hold``: with the hold head on its own network (``--separate-hold-net``)."""
+    own = dict(separate_hold_net=True) if own_hold else {}
+    stem = f"TARC-4{'-ownhold' if own_hold else ''}_c{COST:g}_w{WARM_UP // 1_000_000}M"
+    label = f"{OWN_HOLD_METHOD if own_hold else 'TARC-4'} c={COST:g} warm-up {WARM_UP // 1_000_000}M"
+    cfg = dict(variant="tarc", max_hold=4, cost=COST, cost_warmup=WARM_UP, **own, seed=seed)
+    return [Run(f"{stem}_{n}M_s{seed}", label + (f", {n}M steps" if i else ""), "probe", seed,
+                cfg, n * 1_000_000, f"{stem}_{budgets[i - 1]}M_s{seed}" if i else None)
+            for i, n in enumerate(budgets)]
 
 
 def _done(run: Run, steps: int) -> bool:
@@ -311,6 +319,7 @@ def aggregate(args) -> dict[str, Any]:
     def probe_row(r: dict[str, Any]) -> dict[str, Any]:
         curve, warmup = r["train"]["curve"], r["config"].get("cost_warmup", 0)
         return {"method": r["method"], "seed": r["seed"], "c": r["config"]["cost"], "cost_warmup": warmup,
+                "separate_hold_net": bool(r["config"].get("separate_hold_net", False)),
                 "return_at_warmup_end": next((c["episode_return"] for c in curve if c["env_steps"] >= warmup), None),
                 "env_steps": r["train"]["env_steps"], "steps": r["config"]["steps"],
                 "train_ratio": float(np.mean([c["query_ratio"] for c in curve[-5:]])),
@@ -424,6 +433,25 @@ def _own_hold_reading(own: dict[str, Any], shared: dict[str, Any] | None) -> str
     return "The shared trunk does not fall more than the own hold network here: the trunk is not what makes TARC-4 fall."
 
 
+def _own_chain_reading(own: dict[str, Any], warms: list[dict[str, Any]]) -> str:
+    """An own-hold-network run of the warm-up chain against the shared trunk's run of the same seed, warm-up and
+    budget (falls >= 50%: it does not walk)."""
+    shared = next((w for w in warms if not w["separate_hold_net"] and w["seed"] == own["seed"]
+                   and w["cost_warmup"] == own["cost_warmup"] and w["steps"] == own["steps"]), None)
+    if shared is None:
+        return " The shared trunk's chain at this seed and budget is not recorded yet."
+    walks = lambda r: r["fall_fraction"] < 0.5  # noqa: E731
+    head = (f" The shared trunk's chain, same seed and budget: {shared['unpenalized_reward']:.2f} unpenalised, "
+            f"{100 * shared['fall_fraction']:.0f}% falls, {shared['queries_per_1000_steps']:.0f} queries / 1000 steps: ")
+    if walks(own) and not walks(shared):
+        return head + "the own hold network walks where the shared trunk still falls."
+    if walks(shared) and not walks(own):
+        return head + "the shared trunk walks where the own hold network still falls."
+    diff = own["unpenalized_reward"] - shared["unpenalized_reward"]
+    state = "both walk" if walks(own) else "both still fall"
+    return head + f"{state}, the own hold network {diff:+.2f} unpenalised (one seed: a lead, not a result)."
+
+
 def _write_note(s: dict[str, Any]) -> None:
     t = s["table"]
     cell = lambda m, k, d=2: (f"{fmt(t[m][k]['mean'], d)} [{fmt(t[m][k]['ci'][0], d)}, "  # noqa: E731
@@ -535,7 +563,8 @@ def _write_note(s: dict[str, Any]) -> None:
                     f"seed {r['seed']}): "
                     f"with c paid in full from there, the training episode return goes from {r['return_at_warmup_end']:.3f} "
                     f"to {r['final_train_return']:.3f}; on the scenarios {r['unpenalized_reward']:.2f} unpenalised, "
-                    f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps{ref}."]
+                    f"{100 * r['fall_fraction']:.0f}% falls, {r['queries_per_1000_steps']:.0f} queries / 1000 steps{ref}."
+                    + (_own_chain_reading(r, warms) if r["separate_hold_net"] else "")]
         for r in (r for r in s["probes"] if r["method"] == OWN_HOLD_METHOD):
             shared = next((x for x in s.get("long", []) if x["method"] == "TARC-4" and x["seed"] == r["seed"]), None)
             out += ["", f"With its own hold network ({r['method']}, seed {r['seed']}, c = {r['c']:g} from the start, no "

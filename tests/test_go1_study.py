@@ -13,7 +13,7 @@ from benchmarks.study import select_runs
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4 + 3 + 1
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4 + 3 + 1 + 3
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
     cfg = {r.name: r.cfg for r in runs}
@@ -28,7 +28,7 @@ def test_plan_starts_with_seed_zero_of_every_part():
     long = [r for r in runs if r.group == "long"]
     pairs = [("PPO-50Hz", 1), ("TARC-4", 1), ("PPO-20Hz", 1), ("PPO-20Hz", 0), ("PPO-20Hz", 2), ("PPO-50Hz", 0),
              ("PPO-50Hz", 2)]
-    assert runs[-len(pairs) - 12:-12] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
+    assert runs[-len(pairs) - 15:-15] == long and [r.name for r in long] == [f"{m}_s{s}_10M" for m, s in pairs]
     assert [(r.continues, r.steps) for r in long] == [(f"{m}_s{s}", 10_000_000) for m, s in pairs]
     assert cfg["TARC-4_s1_10M"] == cfg["TARC-4_s1"]
     # besides them the warm-up chains have their own budget, each run continuing the one before of its seed;
@@ -38,22 +38,31 @@ def test_plan_starts_with_seed_zero_of_every_part():
     by_name = {r.name: r for r in runs}
     chains = {s: [f"TARC-4_c0.005_w5M_{n}M_s{s}" for n in (10, 20, 30, 40)] for s in (0, 1, 2)}
     tight = [by_name[n] for n in ("TARC-4_K0.3_s0_10M", "TARC-4_c0_s0_10M", "TARC-4_K0.4_s0_10M")]
-    assert runs[-4:-1] == tight and [(r.group, r.steps, r.continues) for r in tight] == [
+    assert runs[-7:-4] == tight and [(r.group, r.steps, r.continues) for r in tight] == [
         ("budget", 10_000_000, "TARC-4_K0.3_s0"), ("probe", 10_000_000, "TARC-4_c0_s0"),
         ("budget", 10_000_000, "TARC-4_K0.4_s0")]
     assert [r.cfg for r in tight] == [cfg["TARC-4_K0.3_s0"], cfg["TARC-4_c0_s0"], cfg["TARC-4_K0.4_s0"]]
     assert {r.name for r in runs if r.steps} == ({r.name for r in long} | {w for c in chains.values() for w in c}
-                                                 | {r.name for r in tight} | {"TARC-4-ownhold_s1_10M"})
+                                                 | {r.name for r in tight} | {"TARC-4-ownhold_s1_10M"}
+                                                 | {f"TARC-4-ownhold_c0.005_w5M_{n}M_s1" for n in (10, 20, 30)})
     for s, warm in chains.items():
         assert [(by_name[w].steps, by_name[w].continues) for w in warm] == [(10_000_000, None), (20_000_000, warm[0]),
                                                                             (30_000_000, warm[1]), (40_000_000, warm[2])]
         assert all(cfg[w] == dict(variant="tarc", max_hold=4, cost=0.005, cost_warmup=5_000_000, seed=s) for w in warm)
         assert names.index(warm[0]) < names.index(warm[1]) < names.index(warm[2]) < names.index(warm[3])
-    assert names.index(chains[0][-1]) < names.index("PPO-50Hz_s1") and names[-12:-4] == chains[1] + chains[2]
-    # last, TARC-4 at the paper's c with its own hold network, from scratch, on the seed of TARC-4_s1_10M
-    own = runs[-1]
+    assert names.index(chains[0][-1]) < names.index("PPO-50Hz_s1") and names[-15:-7] == chains[1] + chains[2]
+    # then TARC-4 at the paper's c with its own hold network, from scratch, on the seed of TARC-4_s1_10M
+    own = runs[-4]
     assert (own.name, own.group, own.steps, own.continues) == ("TARC-4-ownhold_s1_10M", "probe", 10_000_000, None)
     assert own.cfg == {**cfg["TARC-4_s1_10M"], "separate_hold_net": True}
+    # last, the warm-up chain of that seed with the own hold network, to 30M: seed 1's chain with one setting changed
+    chain = runs[-3:]
+    assert [(r.name, r.steps, r.continues) for r in chain] == [
+        ("TARC-4-ownhold_c0.005_w5M_10M_s1", 10_000_000, None),
+        ("TARC-4-ownhold_c0.005_w5M_20M_s1", 20_000_000, "TARC-4-ownhold_c0.005_w5M_10M_s1"),
+        ("TARC-4-ownhold_c0.005_w5M_30M_s1", 30_000_000, "TARC-4-ownhold_c0.005_w5M_20M_s1")]
+    assert all(r.cfg == {**cfg[chains[1][0]], "separate_hold_net": True} and r.group == "probe" for r in chain)
+    assert chain[1].method == "TARC-4 own hold network c=0.005 warm-up 5M, 20M steps"
 
 
 def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
@@ -92,9 +101,13 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     probe = _record("TARC-4_c0_s0", "TARC-4 c=0", "probe", 0, 12.0, 700)
     probe["config"]["cost"] = 0.0
     recs.append(probe)
-    for name, warmup, falls in (("TARC-4_c0.005_w1M_s0", 1000, 1.0), ("TARC-4_c0.005_w5M_10M_s0", 3000, 0.25)):
-        warm = _record(name, f"TARC-4 c=0.005 warm-up {warmup // 1000}k", "probe", 0, 0.5 if falls > 0.5 else 20.0, 300)
+    for name, warmup, falls in (("TARC-4_c0.005_w1M_s0", 1000, 1.0), ("TARC-4_c0.005_w5M_10M_s0", 3000, 0.25),
+                                ("TARC-4-ownhold_c0.005_w5M_10M_s0", 3000, 0.75)):
+        label = f"{study.OWN_HOLD_METHOD if 'ownhold' in name else 'TARC-4'} c=0.005 warm-up {warmup // 1000}k"
+        warm = _record(name, label, "probe", 0, 0.5 if falls > 0.5 else 20.0, 300)
         warm["config"]["cost"], warm["config"]["cost_warmup"] = 0.005, warmup
+        if "ownhold" in name:
+            warm["config"]["separate_hold_net"] = True
         for sc in warm["eval"]["scenarios"].values():
             sc["fall_fraction"] = falls
         warm["summary"] = {k: study.scenario_mean(warm["eval"], k) for k in study.METRICS}
@@ -122,13 +135,24 @@ def test_aggregate_compares_tarc_with_both_baselines_and_tracks_k(tmp_path, monk
     assert "TARC-4 makes 360 queries per 1000 env steps (64% fewer" in md and "within 5%" in md
     assert "cannot make fewer than 333 queries per 1000 steps" in md and "at 360 per 1000 it stays in their range" in md
     p = next(p for p in s["probes"] if p["c"] == 0)
-    assert len(s["probes"]) == 4 and p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
+    assert len(s["probes"]) == 5 and p["method"] == "TARC-4 c=0" and p["queries_per_1000_steps"] == 700 and p["final_train_return"] == 5.0
     assert "| TARC-4 c=0 | 0 | 0 | 6,000 | 5.000 | 13.00 | 700 | 0% |" in md
     # the short warm-up is read against c = 0; the longer one says whether TARC-4 kept walking once c is paid
     assert "Ramping c in from 0 over the first 1,000 env steps (TARC-4 c=0.005 warm-up 1k) does not avoid it" in md
     assert ("Ramped in over the first 3,000 of 6,000 env steps (TARC-4 c=0.005 warm-up 3k, seed 0): with c paid in full from "
             "there, the training episode return goes from 2.000 to 5.000; on the scenarios 21.00 unpenalised, 25% falls, "
             "300 queries / 1000 steps (TARC-4 with the constant c at 6,000 steps: 31.15, 0% falls).") in md
+    # in the warm-up chain, the own hold network is read against the shared trunk's chain of the same seed and budget
+    assert ("(TARC-4 own hold network c=0.005 warm-up 3k, seed 0): with c paid in full from there, the training episode "
+            "return goes from 2.000 to 5.000; on the scenarios 1.50 unpenalised, 75% falls, 300 queries / 1000 steps (TARC-4 "
+            "with the constant c at 6,000 steps: 31.15, 0% falls). The shared trunk's chain, same seed and budget: 21.00 "
+            "unpenalised, 25% falls, 300 queries / 1000 steps: the shared trunk walks where the own hold network still "
+            "falls.") in md
+    warms = [p for p in s["probes"] if p["cost_warmup"]]
+    walking = {**next(p for p in warms if p["separate_hold_net"]), "fall_fraction": 0.1, "unpenalized_reward": 23.0}
+    assert study._own_chain_reading(walking, warms).endswith("both walk, the own hold network +2.00 unpenalised (one "
+                                                             "seed: a lead, not a result).")
+    assert study._own_chain_reading({**walking, "seed": 5}, warms).endswith("is not recorded yet.")
     # the own hold network is read against TARC-4 of the same seed with the shared trunk
     assert ("With its own hold network (TARC-4 own hold network, seed 1, c = 0.005 from the start, no warm-up), after "
             "6,000 env steps: 26.00 unpenalised, 0% falls, 280 queries / 1000 steps; TARC-4 with the shared trunk, the "
