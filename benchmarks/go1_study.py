@@ -433,6 +433,14 @@ def _own_hold_reading(own: dict[str, Any], shared: dict[str, Any] | None) -> str
     return "The shared trunk does not fall more than the own hold network here: the trunk is not what makes TARC-4 fall."
 
 
+def _spread_line(tarcs: list[tuple[str, list[float]]], ppo20: tuple[str, list[float]]) -> str:
+    """Each TARC row's range of per-seed unpenalised rewards beside PPO-20Hz's, as the paper's appendix A gives them."""
+    span = lambda v: f"{min(v):.2f}-{max(v):.2f}"  # noqa: E731
+    return (f"- **Per-seed spread.** {', '.join(f'{m} {span(v)}' for m, v in tarcs)}, {ppo20[0]} {span(ppo20[1])} "
+            f"(paper: {PAPER['tarc_seed_rewards'][0]}-{PAPER['tarc_seed_rewards'][1]} and "
+            f"{PAPER['ppo20_seed_rewards'][0]}-{PAPER['ppo20_seed_rewards'][1]}, at the paper's budget).")
+
+
 def _own_chain_reading(own: dict[str, Any], warms: list[dict[str, Any]]) -> str:
     """An own-hold-network run of the warm-up chain against the shared trunk's run of the same seed, warm-up and
     budget (falls >= 50%: it does not walk)."""
@@ -493,10 +501,8 @@ def _write_note(s: dict[str, Any]) -> None:
                    f"{50 / BUDGET_HOLD:g} Hz); at {q['mean']:.0f} per 1000 it "
                    f"{'uses the hold of ' + str(BUDGET_HOLD) + ' that theirs cannot' if q['mean'] < floor else 'stays in their range'}.")
     if "TARC-4" in t and "PPO-20Hz" in t:
-        a, b = t["TARC-4"]["unpenalized_reward"]["seeds"], t["PPO-20Hz"]["unpenalized_reward"]["seeds"]
-        out.append(f"- **Per-seed spread.** TARC-4 {min(a):.2f}-{max(a):.2f}, PPO-20Hz {min(b):.2f}-{max(b):.2f} "
-                   f"(paper: {p['tarc_seed_rewards'][0]}-{p['tarc_seed_rewards'][1]} and "
-                   f"{p['ppo20_seed_rewards'][0]}-{p['ppo20_seed_rewards'][1]}, at the paper's budget).")
+        out.append(_spread_line([("TARC-4", t["TARC-4"]["unpenalized_reward"]["seeds"])],
+                                ("PPO-20Hz", t["PPO-20Hz"]["unpenalized_reward"]["seeds"])))
     if s["budget_study"]:
         out += ["", f"## Hard budget (TARC-{BUDGET_HOLD}, dual ascent, eq. 4)", "",
                 "| K | realised ratio (training, last 5 iterations) | error | realised ratio (scenarios) | final lambda | "
@@ -601,6 +607,13 @@ def _write_note(s: dict[str, Any]) -> None:
                        f"{band} ({', '.join(f'{x:.2f}' for x in u['seeds'])}) | "
                        f"{g['penalized_reward']['mean']:.2f} | {g['queries_per_1000_steps']['mean']:.0f} | "
                        f"{100 * g['fall_fraction']['mean']:.0f}% |")
+        ppo20 = next((g for g in s["long_by_budget"] if g["method"] == "PPO-20Hz" and len(g["seeds"]) > 1), None)
+        at = lambda g: g["method"] if g["method"].endswith(" steps") else f"{g['method']} ({g['env_steps'] / 1e6:g}M)"  # noqa: E731
+        tarcs = [(at(g), g["unpenalized_reward"]["seeds"])
+                 for g in s["long_by_budget"] if g["method"].startswith("TARC") and len(g["seeds"]) > 1]
+        if ppo20 and tarcs:
+            out += ["", _spread_line(tarcs, (f"PPO-20Hz ({ppo20['env_steps'] / 1e6:g}M)",
+                                             ppo20["unpenalized_reward"]["seeds"]))]
         out += [""] + claim_lines(s["long_comparisons"], pending_together=True) + [
                 "", "Learning curves: `go1_long_curves.png`."]
     if s.get("push_tests"):

@@ -241,6 +241,14 @@ def test_longer_runs_are_compared_over_seeds_at_each_budget(tmp_path, monkeypatc
     assert "| PPO-20Hz | 10,000,000 | 1 | 20.10 (20.10) |" in md
     assert "- **TARC-4 c=0.005 warm-up 5M, 30M steps vs PPO-50Hz (10M)**, unpenalised reward: delta +0.00" in md
     assert "Waiting for >= 2 seeds of each (seeds so far): TARC-4 c=0.005 warm-up 5M, 30M steps vs PPO-20Hz (10M) (2/1)." in md
+    assert "Per-seed spread" not in md  # PPO-20Hz has one seed at 10M
+    # with a second seed of PPO-20Hz the longer runs' spreads stand side by side, as the paper's appendix gives them
+    extra = _record("PPO-20Hz_s0_10M", "PPO-20Hz", "long", 0, 19.0, 400)
+    extra["config"].update(variant="fixed", cost=0.005, steps=10_000_000)
+    (tmp_path / "go1_runs" / "PPO-20Hz_s0_10M.json").write_text(json.dumps(extra))
+    study.aggregate(argparse.Namespace())
+    assert ("- **Per-seed spread.** TARC-4 c=0.005 warm-up 5M, 30M steps 21.05-21.15, PPO-20Hz (10M) 20.00-20.10 (paper: "
+            "29.7-30.6 and 21.5-31.7, at the paper's budget).") in (tmp_path / "go1_study.md").read_text()
 
 
 def test_decisions_count_the_ppo_samples_along_a_history():
