@@ -198,7 +198,7 @@ class SteeringActor(nn.Module):
 
     def __init__(self, cfg: TarcConfig):
         super().__init__()
-        own_length = cfg.adaptive and cfg.separate_length_net
+        own_length = cfg.separate_length_net  # the config allows it only with the adaptive head
         self.encoder = SteeringEncoder(cfg)
         self.trunk = mlp(self.encoder.out_dim, cfg.actor_hidden)
         dim = cfg.noise_numel if own_length else cfg.steering_action_dim
