@@ -299,8 +299,14 @@ def test_the_push_test_joins_the_record_of_its_checkpoint(tmp_path, monkeypatch)
         study.add_push_tests(["PPO-50Hz_s0"], work)
 
 
-def test_status_counts_a_short_record_without_its_checkpoint_as_recorded(tmp_path, capsys):
-    study.main(["status", "--work", str(tmp_path), "--only", "PPO-50Hz_s0,PPO-50Hz_s1_10M", "--steps", "5000000"])
+def test_status_counts_a_short_record_without_its_checkpoint_as_recorded(tmp_path, monkeypatch, capsys):
+    # its own records folder (two committed records), so the study growing run by run does not change the answer
+    runs = tmp_path / "go1_runs"
+    runs.mkdir()
+    for name in ("PPO-50Hz_s0", "PPO-50Hz_s1_10M"):
+        (runs / f"{name}.json").write_text((study.RUNS / f"{name}.json").read_text())
+    monkeypatch.setattr(study, "RUNS", runs)
+    study.main(["status", "--work", str(tmp_path / "work"), "--only", "PPO-50Hz_s0,PPO-50Hz_s1_10M", "--steps", "5000000"])
     out = capsys.readouterr().out.splitlines()
     assert out[0].split() == ["PPO-50Hz_s0", "main", "recorded", "at", "2,000,000", "of", "5,000,000", "env", "steps,",
                               "no", "checkpoint"]

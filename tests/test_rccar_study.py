@@ -79,8 +79,12 @@ def test_only_takes_run_names_in_the_order_given_and_rejects_unknown_ones():
         select_runs(runs, "TARC-4_s9", "rccar_study")
 
 
-def test_status_lists_the_chosen_runs_against_the_committed_records(tmp_path, capsys):
-    study_mod.main(["status", "--study", "paper", "--work", str(tmp_path), "--only", "TARC-4_s0,PPO-30Hz_s4"])
+def test_status_lists_the_chosen_runs_against_the_records(tmp_path, monkeypatch, capsys):
+    # its own records folder, so the committed study growing run by run does not change the answer
+    (tmp_path / "rccar_paper_runs").mkdir()
+    shutil.copy(COMMITTED / "rccar_paper_runs" / "TARC-4_s0.json", tmp_path / "rccar_paper_runs")
+    monkeypatch.setattr(study_mod, "RESULTS", tmp_path)
+    study_mod.main(["status", "--study", "paper", "--work", str(tmp_path / "work"), "--only", "TARC-4_s0,PPO-30Hz_s4"])
     out = capsys.readouterr().out.splitlines()
     assert out[0].split() == ["TARC-4_s0", "main", "done"] and out[1].split() == ["PPO-30Hz_s4", "main", "not", "started"]
     assert out[-1] == "1 done, 1 not started"
