@@ -201,8 +201,31 @@ def budget_groups(recs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for m, n in sorted({(r["method"], r["config"]["steps"]) for r in recs}, key=lambda k: (k[1], k[0])):
         rs = sorted((r for r in recs if r["method"] == m and r["config"]["steps"] == n), key=lambda r: r["seed"])
         out.append({"method": m, "env_steps": n, "seeds": [r["seed"] for r in rs],
+                    "decisions": float(np.mean([decisions(r["train"]["curve"])[-1] for r in rs])),
+                    "wall_time_s": float(np.mean([r["train"]["wall_time_s"] for r in rs])),
                     **{k: seed_summary([r["summary"][k] for r in rs]) for k in METRICS}})
     return out
+
+
+HEADLINE_SEEDS = 3
+
+
+def headline(groups: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The study's most decided reading of the paper's Go1 claim: the longest TARC budget with at least
+    :data:`HEADLINE_SEEDS` seeds against the longest PPO-50Hz and PPO-20Hz budgets with as many, over seeds
+    (:func:`benchmarks.study.compare`), with the PPO decisions and wall-clock of each. Their env-step budgets
+    may differ: PPO learns per decision, and a TARC-4 holding ~4 steps makes ~1/4 of PPO-50Hz's per env step."""
+    enough = [g for g in groups if len(g["seeds"]) >= HEADLINE_SEEDS]
+    longest = lambda m: max((g for g in enough if m(g["method"])),  # noqa: E731
+                            key=lambda g: (g["env_steps"], len(g["seeds"])), default=None)
+    tarc, refs = longest(lambda m: m.startswith("TARC")), [longest(lambda m, b=b: m == b) for b in ("PPO-50Hz", "PPO-20Hz")]
+    if tarc is None or refs[0] is None:
+        return None
+    pick = lambda g: {k: g[k] for k in ("method", "env_steps", "seeds", "decisions", "wall_time_s")}  # noqa: E731
+    return {"tarc": {**pick(tarc), **{k: tarc[k] for k in METRICS}},
+            "against": [{**pick(b), **{k: b[k] for k in METRICS},
+                         "unpenalized_reward_vs": compare(tarc["unpenalized_reward"]["seeds"],
+                                                          b["unpenalized_reward"]["seeds"])} for b in refs if b]}
 
 
 def return_at_decisions(curve: list[dict[str, Any]], n: float, width: float = 0.1) -> float | None:
@@ -347,6 +370,7 @@ def aggregate(args) -> dict[str, Any]:
     ppo50 = next((r["train"]["curve"] for r in longer if r["method"] == "PPO-50Hz"), None)
     long = [long_row(r) for r in longer]
     at_budget = budget_groups(longer)
+    lead = headline(at_budget)
     refs = [g for g in at_budget if g["method"] in ("PPO-50Hz", "PPO-20Hz")]
     long_comparisons = {f"{g['method']} vs {b['method']} ({b['env_steps'] / 1e6:g}M)":
                         {k: compare(g[k]["seeds"], b[k]["seeds"]) for k in ("unpenalized_reward", "penalized_reward")}
@@ -361,7 +385,7 @@ def aggregate(args) -> dict[str, Any]:
     figure1 = max(tarc_pushed, key=lambda r: (not r["push_test"]["fell"], r["train"]["env_steps"]), default=None)
     summary = {"methods": methods, "table": table, "by_scenario": by_scenario, "comparisons": comparisons,
                "probes": probes, "probe_reference": reference, "long": long, "long_by_budget": at_budget,
-               "long_comparisons": long_comparisons, "push_tests": pushed,
+               "long_comparisons": long_comparisons, "headline": lead, "push_tests": pushed,
                "push_figure": figure1["name"] if figure1 else None, "budget_study": budget, "budget_long": budget_long,
                "budget_floor": floor,
                "budget_note": note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
@@ -469,6 +493,35 @@ def _own_chain_reading(own: dict[str, Any], warms: list[dict[str, Any]]) -> str:
     return head + f"{state}, the own hold network {diff:+.2f} unpenalised (one seed: a lead, not a result)."
 
 
+def _headline_lines(h: dict[str, Any]) -> list[str]:
+    """The headline section of the note (:func:`headline`)."""
+    p, t = PAPER, h["tarc"]
+    row = lambda g: (f"| {g['method']} | {g['env_steps']:,} | {', '.join(map(str, g['seeds']))} | "  # noqa: E731
+                     f"{g['decisions'] / 1e6:.2f}M | {g['wall_time_s'] / 60:.0f} min | "
+                     f"{g['unpenalized_reward']['mean']:.2f} [{g['unpenalized_reward']['ci'][0]:.2f}, "
+                     f"{g['unpenalized_reward']['ci'][1]:.2f}] | {g['queries_per_1000_steps']['mean']:.0f} | "
+                     f"{100 * g['fall_fraction']['mean']:.0f}% |")
+    out = [f"## Headline: the longest runs with at least {HEADLINE_SEEDS} seeds", "",
+           "| run | env steps | seeds | PPO decisions per run | training wall-clock per run | unpenalised (scenarios), "
+           "mean [95% CI] | queries / 1000 steps | falls |", "|---|---|---|---|---|---|---|---|", row(t)]
+    out += [row(b) for b in h["against"]] + [""]
+    paper = {"PPO-50Hz": f"paper: equivalent, delta {p['tarc_vs_ppo50_delta']:+.2f}, at {p['tarc_queries_per_1000']} "
+                         "queries per 1000 steps (-64%)",
+             "PPO-20Hz": f"paper: {p['tarc_vs_ppo20_delta']:+.2f} [-0.8, +5.4]"}
+    for b in h["against"]:
+        c, q = b["unpenalized_reward_vs"], t["queries_per_1000_steps"]["mean"] / b["queries_per_1000_steps"]["mean"]
+        verdict = (f"delta {c['delta']:+.2f} [{c['delta_ci'][0]:+.2f}, {c['delta_ci'][1]:+.2f}], permutation p = "
+                   f"{c['permutation_p']:.3f}, TOST p = {c['tost_p']:.3f} ("
+                   + ("equivalent within 5%" if c["equivalent"] else "not shown equivalent within 5%") + ")"
+                   if "delta" in c else f"needs >= 2 seeds of each ({c['n'][0]} and {c['n'][1]})")
+        out.append(f"- **{t['method']} vs {b['method']}** ({b['env_steps'] / 1e6:g}M), unpenalised: {verdict}, with "
+                   f"{1 - q:.0%} fewer queries ({paper[b['method']]}).")
+    out += [f"- The budgets are in env steps; PPO learns per decision, and {t['method']} made "
+            f"{t['decisions'] / h['against'][0]['decisions']:.0%} of {h['against'][0]['method']}'s decisions. The paper "
+            f"compares at equal env steps ({PAPER_STEPS:,} each)."]
+    return out
+
+
 def _write_note(s: dict[str, Any]) -> None:
     t = s["table"]
     cell = lambda m, k, d=2: (f"{fmt(t[m][k]['mean'], d)} [{fmt(t[m][k]['ci'][0], d)}, "  # noqa: E731
@@ -476,6 +529,7 @@ def _write_note(s: dict[str, Any]) -> None:
     out = ["# Go1 joystick study (simulation), on the CPU", "",
            "Generated by `python -m benchmarks.go1_study aggregate` from `benchmarks/results/go1_runs/*.json`.", "",
            f"**Budget.** {s['budget_note']}.", "",
+           *(_headline_lines(s["headline"]) + [""] if s.get("headline") else []),
            "## Scenario means (Gentle Curve, Velocity Changes, Run Then Turn; deterministic policy, DR on, no pushes)", "",
            "| method | seeds | unpenalised | penalised (c = 0.005) | queries / 1000 steps | control freq (Hz) | "
            "lin. vel. RMS (m/s) | yaw RMS (rad/s) | falls |", "|---|---|---|---|---|---|---|---|---|"]

@@ -256,6 +256,24 @@ def test_longer_runs_are_compared_over_seeds_at_each_budget(tmp_path, monkeypatc
     study.aggregate(argparse.Namespace())
     assert ("- **Per-seed spread.** TARC-4 c=0.005 warm-up 5M, 30M steps 21.05-21.15, PPO-20Hz (10M) 20.00-20.10 (paper: "
             "29.7-30.6 and 21.5-31.7, at the paper's budget).") in (tmp_path / "go1_study.md").read_text()
+    assert s["headline"] is None and "## Headline" not in md  # TARC-4 has 2 seeds at 30M: nothing decided to lead with
+    # a third seed at 30M (and one at 40M, too few to lead): the longest budgets with 3 seeds a side head the note
+    for name, n, seed in (("TARC-4_c0.005_w5M_30M_s2", 30, 2), ("TARC-4_c0.005_w5M_40M_s0", 40, 0)):
+        extra = _record(name, f"TARC-4 c=0.005 warm-up 5M{', 30M steps' if n == 30 else ', 40M steps'}", "probe", seed,
+                        20.05 + 0.1 * seed, 270)
+        extra["config"].update(variant="tarc", cost=0.005, steps=n * 1_000_000)
+        (tmp_path / "go1_runs" / f"{name}.json").write_text(json.dumps(extra))
+    h = study.aggregate(argparse.Namespace())["headline"]
+    assert (h["tarc"]["method"], h["tarc"]["seeds"]) == ("TARC-4 c=0.005 warm-up 5M, 30M steps", [0, 1, 2])
+    assert [b["method"] for b in h["against"]] == ["PPO-50Hz"]  # PPO-20Hz has 2 seeds
+    assert h["tarc"]["decisions"] == 6000 * 270 / 1000 and h["against"][0]["decisions"] == 6000
+    c = h["against"][0]["unpenalized_reward_vs"]
+    assert c["n"] == [3, 3] and abs(c["delta"] - (21.15 - 21.1)) < 1e-9
+    md = (tmp_path / "go1_study.md").read_text()
+    assert md.index("## Headline") < md.index("## Scenario means")
+    assert "| TARC-4 c=0.005 warm-up 5M, 30M steps | 30,000,000 | 0, 1, 2 | 0.00M | 1 min | 21.15 [" in md
+    assert ("- **TARC-4 c=0.005 warm-up 5M, 30M steps vs PPO-50Hz** (10M), unpenalised: delta +0.05 [" in md
+            and "with 73% fewer queries (paper: equivalent, delta -0.45" in md and "made 27% of PPO-50Hz's decisions" in md)
 
 
 def test_decisions_count_the_ppo_samples_along_a_history():
