@@ -115,6 +115,8 @@ FOURTH_CHAIN = (10, 20, 30)
 """Seed 3 of PPO-50Hz at :data:`LONG_STEPS` and of the warm-up chain to 30M: TARC-4 at 30M learns from about as
 many decisions as PPO-50Hz at 10M (8.3M against 10M) in about the same wall-clock, and at 3 seeds a side the
 TOST of the two cannot show equivalence within 5% even with a difference of +0.40."""
+HEADLINE_SEEDS = 3
+"""Seeds a budget needs on each side before the note leads with it (:func:`headline`)."""
 EVAL_EPISODES = 32
 PAPER = {"tarc_queries_per_1000": 365, "tarc_vs_ppo50_delta": -0.45, "tarc_vs_ppo20_delta": 1.93,
          "tarc_seed_rewards": (29.7, 30.6), "ppo20_seed_rewards": (21.5, 31.7)}
@@ -207,25 +209,25 @@ def budget_groups(recs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-HEADLINE_SEEDS = 3
-
-
 def headline(groups: list[dict[str, Any]]) -> dict[str, Any] | None:
     """The study's most decided reading of the paper's Go1 claim: the longest TARC budget with at least
     :data:`HEADLINE_SEEDS` seeds against the longest PPO-50Hz and PPO-20Hz budgets with as many, over seeds
     (:func:`benchmarks.study.compare`), with the PPO decisions and wall-clock of each. Their env-step budgets
     may differ: PPO learns per decision, and a TARC-4 holding ~4 steps makes ~1/4 of PPO-50Hz's per env step."""
     enough = [g for g in groups if len(g["seeds"]) >= HEADLINE_SEEDS]
-    longest = lambda m: max((g for g in enough if m(g["method"])),  # noqa: E731
-                            key=lambda g: (g["env_steps"], len(g["seeds"])), default=None)
-    tarc, refs = longest(lambda m: m.startswith("TARC")), [longest(lambda m, b=b: m == b) for b in ("PPO-50Hz", "PPO-20Hz")]
-    if tarc is None or refs[0] is None:
+
+    def longest(match) -> dict[str, Any] | None:
+        return max((g for g in enough if match(g["method"])), key=lambda g: (g["env_steps"], len(g["seeds"])),
+                   default=None)
+
+    tarc = longest(lambda m: m.startswith("TARC"))
+    refs = [g for g in (longest(lambda m, b=b: m == b) for b in ("PPO-50Hz", "PPO-20Hz")) if g]
+    if tarc is None or not refs or refs[0]["method"] != "PPO-50Hz":
         return None
-    pick = lambda g: {k: g[k] for k in ("method", "env_steps", "seeds", "decisions", "wall_time_s")}  # noqa: E731
-    return {"tarc": {**pick(tarc), **{k: tarc[k] for k in METRICS}},
-            "against": [{**pick(b), **{k: b[k] for k in METRICS},
-                         "unpenalized_reward_vs": compare(tarc["unpenalized_reward"]["seeds"],
-                                                          b["unpenalized_reward"]["seeds"])} for b in refs if b]}
+    keep = ("method", "env_steps", "seeds", "decisions", "wall_time_s", *METRICS)
+    return {"tarc": {k: tarc[k] for k in keep},
+            "against": [{**{k: b[k] for k in keep}, "unpenalized_reward_vs": compare(
+                tarc["unpenalized_reward"]["seeds"], b["unpenalized_reward"]["seeds"])} for b in refs]}
 
 
 def return_at_decisions(curve: list[dict[str, Any]], n: float, width: float = 0.1) -> float | None:
