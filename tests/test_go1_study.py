@@ -325,11 +325,12 @@ def test_the_push_test_joins_the_record_of_its_checkpoint(tmp_path, monkeypatch)
 
 
 def test_status_counts_a_short_record_without_its_checkpoint_as_recorded(tmp_path, monkeypatch, capsys):
-    # its own records folder (two committed records), so the study growing run by run does not change the answer
+    # its own records (a main run trained to 2M, a longer run to its 10M), so the committed study growing run by
+    # run does not change the answer
     runs = tmp_path / "go1_runs"
     runs.mkdir()
-    for name in ("PPO-50Hz_s0", "PPO-50Hz_s1_10M"):
-        (runs / f"{name}.json").write_text((study.RUNS / f"{name}.json").read_text())
+    for name, steps in (("PPO-50Hz_s0", 2_000_000), ("PPO-50Hz_s1_10M", 10_000_000)):
+        (runs / f"{name}.json").write_text(json.dumps({"name": name, "config": {"steps": steps}}))
     monkeypatch.setattr(study, "RUNS", runs)
     study.main(["status", "--work", str(tmp_path / "work"), "--only", "PPO-50Hz_s0,PPO-50Hz_s1_10M", "--steps", "5000000"])
     out = capsys.readouterr().out.splitlines()
