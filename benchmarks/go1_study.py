@@ -209,11 +209,17 @@ def budget_groups(recs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def headline(groups: list[dict[str, Any]]) -> dict[str, Any] | None:
+def comparison_name(g: dict[str, Any], b: dict[str, Any]) -> str:
+    """The key of group ``g`` against reference group ``b`` in the longer runs' comparisons."""
+    return f"{g['method']} vs {b['method']} ({b['env_steps'] / 1e6:g}M)"
+
+
+def headline(groups: list[dict[str, Any]], comparisons: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
     """The study's most decided reading of the paper's Go1 claim: the longest TARC budget with at least
     :data:`HEADLINE_SEEDS` seeds against the longest PPO-50Hz and PPO-20Hz budgets with as many, over seeds
-    (:func:`benchmarks.study.compare`), with the PPO decisions and wall-clock of each. Their env-step budgets
-    may differ: PPO learns per decision, and a TARC-4 holding ~4 steps makes ~1/4 of PPO-50Hz's per env step."""
+    (their entries in ``comparisons``, keyed by :func:`comparison_name`), with the PPO decisions and wall-clock
+    of each. Their env-step budgets may differ: PPO learns per decision, and a TARC-4 holding ~4 steps makes
+    ~1/4 of PPO-50Hz's per env step."""
     enough = [g for g in groups if len(g["seeds"]) >= HEADLINE_SEEDS]
 
     def longest(match) -> dict[str, Any] | None:
@@ -226,8 +232,9 @@ def headline(groups: list[dict[str, Any]]) -> dict[str, Any] | None:
         return None
     keep = ("method", "env_steps", "seeds", "decisions", "wall_time_s", *METRICS)
     return {"tarc": {k: tarc[k] for k in keep},
-            "against": [{**{k: b[k] for k in keep}, "unpenalized_reward_vs": compare(
-                tarc["unpenalized_reward"]["seeds"], b["unpenalized_reward"]["seeds"])} for b in refs]}
+            "against": [{**{k: b[k] for k in keep},
+                         "unpenalized_reward_vs": comparisons[comparison_name(tarc, b)]["unpenalized_reward"]}
+                        for b in refs]}
 
 
 def return_at_decisions(curve: list[dict[str, Any]], n: float, width: float = 0.1) -> float | None:
@@ -372,11 +379,11 @@ def aggregate(args) -> dict[str, Any]:
     ppo50 = next((r["train"]["curve"] for r in longer if r["method"] == "PPO-50Hz"), None)
     long = [long_row(r) for r in longer]
     at_budget = budget_groups(longer)
-    lead = headline(at_budget)
     refs = [g for g in at_budget if g["method"] in ("PPO-50Hz", "PPO-20Hz")]
-    long_comparisons = {f"{g['method']} vs {b['method']} ({b['env_steps'] / 1e6:g}M)":
-                        {k: compare(g[k]["seeds"], b[k]["seeds"]) for k in ("unpenalized_reward", "penalized_reward")}
+    long_comparisons = {comparison_name(g, b): {k: compare(g[k]["seeds"], b[k]["seeds"])
+                                                for k in ("unpenalized_reward", "penalized_reward")}
                         for g in at_budget if g["method"].startswith("TARC") for b in refs}
+    lead = headline(at_budget, long_comparisons)
     reference = {m: {"env_steps": int(np.mean([r["train"]["env_steps"] for r in main if r["method"] == m])),
                      "final_train_return": float(np.mean([r["train"]["curve"][-1]["episode_return"] for r in main
                                                           if r["method"] == m]))} for m in methods}
