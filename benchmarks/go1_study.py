@@ -26,8 +26,9 @@ The plan, started in this order (so a study cut short still has every part):
    c = 0 to the same length between them (the ratio the task alone chooses there, which says which K can bind);
 7. TARC-4 with its own hold network at the paper's c, no warm-up, to :data:`LONG_STEPS` (:data:`OWN_HOLD_SEED`),
    then in the warm-up chain of that seed to 10M, 20M and 30M (:data:`OWN_HOLD_CHAIN`);
-8. a fourth seed (:data:`FOURTH_SEED`) of the paper's headline comparison at equal learner data: PPO-50Hz to
-   :data:`LONG_STEPS` and the warm-up chain to 30M (:data:`FOURTH_CHAIN`), so the TOST has 4 seeds a side.
+8. further seeds (:data:`EXTRA_SEEDS`, one after the other) of the paper's headline comparison at equal learner
+   data: PPO-50Hz to :data:`LONG_STEPS` and the warm-up chain to 30M (:data:`EXTRA_CHAIN`), so the TOST has 4,
+   then 5 seeds a side.
 
 Each run trains with ``tarc go1 train``'s code (Playground's Go1 PPO settings, domain randomisation and
 pushes on), then is scored on the three fixed 20-s scenarios of ``robots.go1.scenarios`` (the same
@@ -110,11 +111,12 @@ OWN_HOLD_CHAIN = (10, 20, 30)
 """The warm-up chain with the own hold network (seed :data:`OWN_HOLD_SEED`, to these millions of env steps),
 read against the shared trunk's chain of the same seed at each budget: with c ramped in, does the own hold
 network walk sooner or score higher?"""
-FOURTH_SEED = 3
-FOURTH_CHAIN = (10, 20, 30)
-"""Seed 3 of PPO-50Hz at :data:`LONG_STEPS` and of the warm-up chain to 30M: TARC-4 at 30M learns from about as
-many decisions as PPO-50Hz at 10M (8.3M against 10M) in about the same wall-clock, and at 3 seeds a side the
-TOST of the two cannot show equivalence within 5% even with a difference of +0.40."""
+EXTRA_SEEDS = (3, 4)
+EXTRA_CHAIN = (10, 20, 30)
+"""Seeds 3 and 4 of PPO-50Hz at :data:`LONG_STEPS` and of the warm-up chain to 30M: TARC-4 at 30M learns from
+about as many decisions as PPO-50Hz at 10M (8.3M against 10M) in about the same wall-clock, and at 3 seeds a side
+the TOST of the two cannot show equivalence within 5% even with a difference of +0.40 (at 4 a side: +0.36,
+TOST p = 0.093)."""
 HEADLINE_SEEDS = 3
 """Seeds a budget needs on each side before the note leads with it (:func:`headline`)."""
 EVAL_EPISODES = 32
@@ -157,8 +159,9 @@ def plan() -> list[Run]:
               OWN_HOLD_SEED, {**kw["TARC-4"], "separate_hold_net": True, "seed": OWN_HOLD_SEED}, LONG_STEPS)
     return (main[:len(MAIN)] + budget + probe + main[len(MAIN):] + long + [r for s in WARM_SEEDS for r in warm_chain(s)]
             + [tight[0], free, *tight[1:], own, *warm_chain(OWN_HOLD_SEED, own_hold=True, budgets=OWN_HOLD_CHAIN)]
-            + [Run(f"PPO-50Hz_s{FOURTH_SEED}_{LONG_STEPS // 1_000_000}M", "PPO-50Hz", "long", FOURTH_SEED,
-                   {**kw["PPO-50Hz"], "seed": FOURTH_SEED}, LONG_STEPS), *warm_chain(FOURTH_SEED, budgets=FOURTH_CHAIN)])
+            + [r for s in EXTRA_SEEDS for r in (
+                Run(f"PPO-50Hz_s{s}_{LONG_STEPS // 1_000_000}M", "PPO-50Hz", "long", s, {**kw["PPO-50Hz"], "seed": s},
+                    LONG_STEPS), *warm_chain(s, budgets=EXTRA_CHAIN))])
 
 
 def warm_chain(seed: int, own_hold: bool = False, budgets: tuple[int, ...] = WARM_BUDGETS) -> list[Run]:

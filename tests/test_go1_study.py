@@ -13,10 +13,10 @@ from benchmarks.study import select_runs
 def test_plan_starts_with_seed_zero_of_every_part():
     runs = study.plan()
     names = [r.name for r in runs]
-    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4 + 3 + 1 + 3 + 1 + 3
+    assert len(names) == len(set(names)) == 3 * 3 + 4 + 8 + 7 + 2 * 4 + 3 + 1 + 3 + 2 * (1 + 3)
     assert [r.name for r in runs[:7]] == ["PPO-50Hz_s0", "PPO-20Hz_s0", "TARC-4_s0", "TARC-4_K0.3_s0",
                                           "TARC-4_K0.4_s0", "TARC-4_K0.6_s0", "TARC-4_K0.7_s0"]
-    fourth, runs, names = runs[-4:], runs[:-4], names[:-4]  # the fourth seed of the headline comparison: at the end
+    extra, runs, names = runs[-8:], runs[:-8], names[:-8]  # seeds 3 and 4 of the headline comparison: at the end
     cfg = {r.name: r.cfg for r in runs}
     assert cfg["TARC-4_s1"] == dict(variant="tarc", max_hold=4, cost=0.005, seed=1)
     assert cfg["PPO-20Hz_s2"] == dict(variant="fixed", rate=20.0, seed=2)
@@ -64,12 +64,15 @@ def test_plan_starts_with_seed_zero_of_every_part():
         ("TARC-4-ownhold_c0.005_w5M_30M_s1", 30_000_000, "TARC-4-ownhold_c0.005_w5M_20M_s1")]
     assert all(r.cfg == {**cfg[chains[1][0]], "separate_hold_net": True} and r.group == "probe" for r in chain)
     assert chain[1].method == "TARC-4 own hold network c=0.005 warm-up 5M, 20M steps"
-    # then a fourth seed of PPO-50Hz at 10M (from scratch: no main run of that seed) and of the warm-up chain to 30M
-    assert [(r.name, r.group, r.steps, r.continues) for r in fourth] == [
-        ("PPO-50Hz_s3_10M", "long", 10_000_000, None), ("TARC-4_c0.005_w5M_10M_s3", "probe", 10_000_000, None),
-        ("TARC-4_c0.005_w5M_20M_s3", "probe", 20_000_000, "TARC-4_c0.005_w5M_10M_s3"),
-        ("TARC-4_c0.005_w5M_30M_s3", "probe", 30_000_000, "TARC-4_c0.005_w5M_20M_s3")]
-    assert fourth[0].cfg == {**cfg["PPO-50Hz_s2_10M"], "seed": 3} and fourth[-1].cfg == {**cfg[chains[1][-1]], "seed": 3}
+    # then seeds 3 and 4, one after the other, of PPO-50Hz at 10M (from scratch: no main run of those seeds) and of
+    # the warm-up chain to 30M
+    for s, seed_runs in ((3, extra[:4]), (4, extra[4:])):
+        assert [(r.name, r.group, r.steps, r.continues) for r in seed_runs] == [
+            (f"PPO-50Hz_s{s}_10M", "long", 10_000_000, None), (f"TARC-4_c0.005_w5M_10M_s{s}", "probe", 10_000_000, None),
+            (f"TARC-4_c0.005_w5M_20M_s{s}", "probe", 20_000_000, f"TARC-4_c0.005_w5M_10M_s{s}"),
+            (f"TARC-4_c0.005_w5M_30M_s{s}", "probe", 30_000_000, f"TARC-4_c0.005_w5M_20M_s{s}")]
+        assert (seed_runs[0].cfg == {**cfg["PPO-50Hz_s2_10M"], "seed": s}
+                and seed_runs[-1].cfg == {**cfg[chains[1][-1]], "seed": s})
 
 
 def test_a_longer_run_starts_from_a_copy_of_its_main_run(tmp_path):
