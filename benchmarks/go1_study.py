@@ -580,9 +580,9 @@ def _write_note(s: dict[str, Any]) -> None:
                                 ("PPO-20Hz", t["PPO-20Hz"]["unpenalized_reward"]["seeds"])))
     if s["budget_study"]:
         out += ["", f"## Hard budget (TARC-{BUDGET_HOLD}, dual ascent, eq. 4)", "",
-                "| K | realised ratio (training, last 5 iterations) | error | realised ratio (scenarios) | final lambda | "
-                "unpenalised | queries / 1000 steps |", "|---|---|---|---|---|---|---|"]
-        out += [f"| {r['K']:g} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
+                "| K | seeds | realised ratio (training, last 5 iterations) | error (mean over seeds) | realised ratio "
+                "(scenarios) | final lambda | unpenalised | queries / 1000 steps |", "|---|---|---|---|---|---|---|---|"]
+        out += [f"| {r['K']:g} | {r['seeds']} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
                 f"({'within' if r['within_5pct'] else 'outside'} 5%) | {r['eval_ratio']:.3f} | {r['final_lambda']:.4f} | "
                 f"{r['unpenalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} |" for r in s["budget_study"]]
         out += ["", "Paper (figure 3): realised ratio within 5% of K for every K; reward below PPO-50Hz at K = 0.3-0.4, "
@@ -598,10 +598,11 @@ def _write_note(s: dict[str, Any]) -> None:
                 f"with their TARC-{BUDGET_HOLD} (the paper does not say which TARC-i its sweep trains)."
                 if low < f["authors"] else f"every K of the sweep lies above it.")]
     if s.get("budget_long"):
-        out += ["", "### Trained on (seed 0)", "",
-                "| K | env steps | realised ratio (training, last 5 iterations) | error | realised ratio (scenarios) | "
-                "final lambda | unpenalised | queries / 1000 steps | falls |", "|---|---|---|---|---|---|---|---|---|"]
-        out += [f"| {r['K']:g} | {r['steps']:,} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
+        out += ["", "### Trained on", "",
+                "| K | env steps | seeds | realised ratio (training, last 5 iterations) | error (mean over seeds) | "
+                "realised ratio (scenarios) | final lambda | unpenalised | queries / 1000 steps | falls |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
+        out += [f"| {r['K']:g} | {r['steps']:,} | {r['seeds']} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
                 f"({'within' if r['within_5pct'] else 'outside'} 5%) | {r['eval_ratio']:.3f} | {r['final_lambda']:.4f} | "
                 f"{r['unpenalized_reward']:.2f} | {r['queries_per_1000_steps']:.0f} | {100 * r['fall_fraction']:.0f}% |"
                 for r in s["budget_long"]]

@@ -603,15 +603,16 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
         out += ["", "Mean [95% bootstrap CI over seeds]. Paper's claims, checked on this set:", ""] + _claims(st) + [""]
     if s["budget_study"]:
         out += [f"## Hard constraint (TARC-{BUDGET_HOLD}, dual ascent, eq. 4)", "",
-                "| K | realised ratio (training, last 5 iterations) | error | realised ratio (evaluation) | final lambda | unpenalised (eval starts) | unpenalised (train starts) |",
-                "|---|---|---|---|---|---|---|"]
+                "| K | seeds | realised ratio (training, last 5 iterations) | error (mean over seeds) | realised ratio (evaluation) | final lambda | unpenalised (eval starts) | unpenalised (train starts) |",
+                "|---|---|---|---|---|---|---|---|"]
         for r in s["budget_study"]:
-            out.append(f"| {r['K']:g} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
+            out.append(f"| {r['K']:g} | {r['seeds']} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
                        f"({'within' if r['within_5pct'] else 'outside'} 5%) | {r['eval_ratio']:.3f} | {r['final_lambda']:.3f} | "
                        f"{r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} |")
         out += ["", f"Plot: `{study.out('budget.png').name}`; ratio and lambda along training: "
-                f"`{study.out('budget_traces.png').name}`. Paper (figure 3, Go1): realised ratio within 5% of K for "
-                "every K.", ""]
+                f"`{study.out('budget_traces.png').name}`. Numbers are means over seeds; the error is each seed's "
+                "|ratio - K| / K, averaged. Paper (figure 3, Go1): realised ratio within 5% of K for every K (mean "
+                "deviation).", ""]
     if s["cost_sweep"]:
         out += [f"## Query-cost sensitivity (TARC-{COST_HOLD}, seed 0; appendix C)", "",
                 "| c | unpenalised (eval starts) | unpenalised (train starts) | control freq (Hz) |", "|---|---|---|---|"]

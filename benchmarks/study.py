@@ -221,7 +221,8 @@ def fmt(x: float | None, d: int = 2) -> str:
 def budget_table(per_run: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per budget K (and per training length ``steps`` where the rows carry one) from per-run rows
     (``K``, ``train_ratio`` and any numbers): the mean over the seeds, the realised training ratio's
-    relative error and whether it is within the paper's 5 %."""
+    relative error per seed and its mean over the seeds (the paper's "mean deviation"; the error of the
+    mean ratio would let seeds on either side of K cancel), and whether that is within the paper's 5 %."""
     import numpy as np
 
     rows = []
@@ -230,7 +231,8 @@ def budget_table(per_run: list[dict[str, Any]]) -> list[dict[str, Any]]:
         mean = {key: (float(np.mean([row[key] for row in runs])) if all(row[key] is not None for row in runs) else None)
                 for key in runs[0] if key not in ("K", "steps")}
         row = {"K": k, **({"steps": n} if "steps" in runs[0] else {}), **mean, "seeds": len(runs)}
-        row["train_rel_error"] = abs(row["train_ratio"] - k) / k
+        row["train_rel_errors"] = [abs(r["train_ratio"] - k) / k for r in runs]
+        row["train_rel_error"] = float(np.mean(row["train_rel_errors"]))
         row["within_5pct"] = row["train_rel_error"] <= 0.05
         rows.append(row)
     return rows

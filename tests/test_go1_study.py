@@ -210,10 +210,10 @@ def test_a_budget_trained_on_is_its_own_row_and_the_traces_are_plotted(tmp_path,
     assert (row["K"], row["steps"], row["seeds"], row["within_5pct"]) == (0.3, 10_000_000, 1, True)
     assert abs(row["train_ratio"] - 0.305) < 1e-12 and abs(row["fall_fraction"] - 0.25) < 1e-12
     md = (tmp_path / "go1_study.md").read_text()
-    assert "| 0.3 | 0.280 | 6.7% (outside 5%) |" in md
+    assert "| 0.3 | 1 | 0.280 | 6.7% (outside 5%) |" in md
     # K = 0.3 is within reach of TARC-4 (floor 0.262 at the Go1's gamma) but not of a hold of at most 3 (0.344)
     assert "= 0.262 at gamma = 0.97. The authors' TARC-4 holds at most 3 steps, so its floor is 0.344: K = 0.3 lies" in md
-    assert "| 0.3 | 10,000,000 | 0.305 | 1.7% (within 5%) | 0.305 | 0.0020 | 16.00 | 300 | 25% |" in md
+    assert "| 0.3 | 10,000,000 | 1 | 0.305 | 1.7% (within 5%) | 0.305 | 0.0020 | 16.00 | 300 | 25% |" in md
     assert (tmp_path / "go1_budget_traces.png").stat().st_size > 0
     # each length's budgets are read against the free ratio at that length: 0.3 binds at 6,000 steps, not at 10M
     assert "below the ratio TARC-4 chooses at c = 0 (0.340) are tracked within 5% (realised 0.280," in md

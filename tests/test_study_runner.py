@@ -110,6 +110,10 @@ def test_binding_line_reads_each_budget_against_the_free_ratio():
     line = binding_line(rows, 0.42, "TARC-5")
     assert "1 of the 1 budgets below the ratio TARC-5 chooses at c = 0 (0.420) are tracked within 5%" in line
     assert "K = 0.5 lies above it" in line and "(0.400)" in line
+    # over seeds the error is each seed's, averaged: two seeds either side of K do not cancel
+    two = budget_table([{"K": 0.4, "train_ratio": r, "final_lambda": 0.0} for r in (0.37, 0.43)])[0]
+    assert two["train_ratio"] == pytest.approx(0.40) and two["seeds"] == 2
+    assert two["train_rel_errors"] == pytest.approx([0.075, 0.075]) and not two["within_5pct"]
 
 
 def test_status_reads_each_run_from_its_record_and_its_checkpoint(tmp_path):
