@@ -47,16 +47,17 @@ METHODS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("TARC K=0.03", "TARC-K0.03", dict(budget=0.03)),
 )
 PROBES: tuple[tuple[str, str, dict[str, Any]], ...] = (
-    ("DSRL QF=20, critic pair", "DSRL-QF20-pair", dict(dsrl=True, qf=20, sac=dict(critic_reduction="pair"))),
+    ("DSRL QF=20, critic mean", "DSRL-QF20-mean", dict(dsrl=True, qf=20, sac=dict(critic_reduction="mean"))),
     ("DSRL QF=20, critic lcb", "DSRL-QF20-lcb", dict(dsrl=True, qf=20, sac=dict(critic_reduction="lcb"))),
     ("TARC c=20, own length network", "TARC-c20-ownlength", dict(cost=20.0, policy=dict(separate_length_net=True))),
 )
 """Targeted seed-0 runs against the baseline's seed 0, reported apart from the tables: the critic's
-pessimism. DSRL averages its 10 critics; at 20 updates per decision and a sparse success, the mean
-can run far above the returns the policy gets (``benchmarks.vla_diagnostics``). ``pair`` takes the
-min of a random pair of critics in the TD target (REDQ), ``lcb`` the mean minus one std. And the actor's
-shape: TARC with the chunk-length head on its own network (``--separate-length-net``), which on the RC
-car lifted TARC-4 and TARC-5 to their fixed rates' reward."""
+pessimism. Every method's TD target takes the min of a random pair of its 10 critics (REDQ; the steering
+SAC's default, chosen on these runs: the pair's seed 0 reached 0.40 sampled success at 40k env steps where
+the mean's stayed at the base's 0.10). ``mean`` is DSRL's average of the 10, whose Q ran far above the
+returns the policy got at 20 updates per decision and a sparse success (``benchmarks.vla_diagnostics``);
+``lcb`` the mean minus one std. And the actor's shape: TARC with the chunk-length head on its own network
+(``--separate-length-net``), which on the RC car lifted TARC-4 and TARC-5 to their fixed rates' reward."""
 PROBE_NOTE = ("Each against the baseline's seed 0 at the same checkpoints (same seed, same evaluation episodes); "
               "one seed each: a lead to follow with more seeds, not a result.")
 PAPER = {"pi0_call_reduction_vs_qf20": 0.38, "success_qf20": "0.96-1.0 (appendix, three tasks)"}

@@ -85,6 +85,11 @@ def test_flags_fill_the_nested_config():
     p = cfg.policy
     assert (p.l_min, p.l_max, p.noise_shape, p.base_dtype, p.device, p.base) == (3, 50, "full", "bfloat16", "cpu", "tiny")
     assert (cfg.sac.utd, cfg.sac.batch_size, cfg.sac.warmup) == (2, 32, 500)
+    # the steering SAC's TD target takes the min of a random critic pair (tarc_core's SAC keeps DSRL's mean)
+    from tarc_core.sac import SACConfig
+    assert (cfg.sac.critic_reduction, SACConfig().critic_reduction) == ("pair", "mean")
+    dsrl_mean = from_dict(TrainConfig, values_of(_parser().parse_args(["train", "--critic-reduction", "mean"]), "train."))
+    assert dsrl_mean.sac.critic_reduction == "mean"
     assert from_dict(TrainConfig, values_of(_parser().parse_args(["train"]), "train.")) == TrainConfig()
     dsrl = from_dict(TrainConfig, values_of(_parser().parse_args(["train", "--dsrl", "--qf", "32"]), "train."))
     assert (dsrl.mode, dsrl.policy.fixed_length, dsrl.budget.cost) == ("dsrl", 32, 0.0)

@@ -66,7 +66,7 @@ def test_plan_starts_every_method_before_the_next_seed():
     modes = {r.method: r.mode for r in runs}
     assert modes["DSRL QF=20"] == {"dsrl": True, "qf": 20} and modes["TARC K=0.03"] == {"budget": 0.03}
     probes = [r for r in runs if r.probe]  # the targeted runs come last, seed 0 only, and not without seed 0
-    assert runs[-len(probes):] == probes and [r.name for r in probes] == ["DSRL-QF20-pair_s0", "DSRL-QF20-lcb_s0",
+    assert runs[-len(probes):] == probes and [r.name for r in probes] == ["DSRL-QF20-mean_s0", "DSRL-QF20-lcb_s0",
                                                                    "TARC-c20-ownlength_s0"]
     assert not any(r.probe for r in vla_study.plan([1, 2]))
 
@@ -77,10 +77,10 @@ def test_a_probe_changes_only_its_sac_setting(tmp_path):
     args = argparse.Namespace(base="tiny", encoder="prefix", noise="tiled", init_std=0.5, task=57, steps=100,
                               eval_every=50, eval_episodes=2, utd=3, batch_size=8, warmup=5)
     runs = {r.name: r for r in vla_study.plan([0])}
-    base, pair = (vla_study.train_config(runs[n], args, tmp_path) for n in ("DSRL-QF20_s0", "DSRL-QF20-pair_s0"))
-    assert base.sac.critic_reduction == "mean" and pair.sac.critic_reduction == "pair"
-    assert (pair.sac.utd, pair.sac.batch_size, pair.sac.warmup) == (3, 8, 5) and pair.dsrl and pair.policy.fixed_length == 20
-    assert runs["DSRL-QF20-pair_s0"].mode["sac"] == {"critic_reduction": "pair"}  # the plan itself is not consumed
+    base, mean = (vla_study.train_config(runs[n], args, tmp_path) for n in ("DSRL-QF20_s0", "DSRL-QF20-mean_s0"))
+    assert base.sac.critic_reduction == "pair" and mean.sac.critic_reduction == "mean"  # the study's, DSRL's
+    assert (mean.sac.utd, mean.sac.batch_size, mean.sac.warmup) == (3, 8, 5) and mean.dsrl and mean.policy.fixed_length == 20
+    assert runs["DSRL-QF20-mean_s0"].mode["sac"] == {"critic_reduction": "mean"}  # the plan itself is not consumed
     own = vla_study.train_config(runs["TARC-c20-ownlength_s0"], args, tmp_path)
     assert own.policy.separate_length_net and own.policy.fixed_length is None and own.budget.cost == 20.0
     spread = vla_study.Run("x_s0", "x", 0, {"dsrl": True, "qf": 20, "policy": {"init_std": 0.25}}, probe=True)
@@ -160,11 +160,11 @@ def test_a_partial_record_is_not_done_and_shows_as_in_progress(results):
 
 def test_a_finished_probe_is_reported_beside_the_baseline_seed_and_kept_out_of_the_tables(results):
     base = {**_record("DSRL QF=20", 0, [2, 4], [20, 20]), "name": "DSRL-QF20_s0"}
-    probe = {**_record("DSRL QF=20, critic pair", 0, [3, 7], [20, 20]), "name": "DSRL-QF20-pair_s0"}
+    probe = {**_record("DSRL QF=20, critic mean", 0, [3, 7], [20, 20]), "name": "DSRL-QF20-mean_s0"}
     tarc = _record("TARC c=20", 0, [3, 5], [40, 40])
     for r in (base, probe, tarc):
         _evaluate_both_ways(r)
-    probe["config"]["sac"]["critic_reduction"] = "pair"
+    probe["config"]["sac"]["critic_reduction"] = "mean"
     vla_study.RUNS.mkdir(parents=True)
     for r in (base, probe, tarc):
         (vla_study.RUNS / f"{r['name']}.json").write_text(json.dumps(r))
@@ -172,7 +172,7 @@ def test_a_finished_probe_is_reported_beside_the_baseline_seed_and_kept_out_of_t
     assert s["methods"] == ["DSRL QF=20", "TARC c=20"] and s["runs"] == 2
     md = (results / "vla_study.md").read_text()
     assert "## Targeted runs (seed 0)" in md
-    assert "| DSRL QF=20, critic pair | critic_reduction = pair | 2,000 | 0.70 | 0.60 | 2.0 | 20.0 | 0.40 | 0.60 | 2.0 |" in md
+    assert "| DSRL QF=20, critic mean | critic_reduction = mean | 2,000 | 0.70 | 0.60 | 2.0 | 20.0 | 0.40 | 0.60 | 2.0 |" in md
 
 
 def test_aggregate_without_runs_says_what_to_do(results):

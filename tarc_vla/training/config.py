@@ -32,7 +32,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tarc_core.sac import SACConfig
+from tarc_core.sac import CRITIC_REDUCTIONS, SACConfig
 from tarc_core.settings import check_positive_int, flag_of, setting
 from tarc_vla.env.libero_env import validate_task
 from tarc_vla.policy.configuration_tarc import TarcConfig
@@ -52,7 +52,13 @@ class SteeringSACConfig(SACConfig):
     after 10k updates (temperature 0.12 in DSRL units); 0.002 starts where DSRL's temperature was
     after ~10k updates, so the policy can commit within a 50k-step run (chosen from those numbers,
     not tuned). The chunk-length head has its own temperature (same start) and target (-0.5 nat,
-    DSRL's -1/2 per dim). Warm-up 500 decisions, UTD 20 and the ensemble mean are DSRL's values.
+    DSRL's -1/2 per dim). Warm-up 500 decisions and UTD 20 are DSRL's values. The TD target takes the min
+    of a random pair of the 10 critics (REDQ's ``pair``) instead of DSRL's ensemble mean: at 20 updates per
+    decision and a sparse success the mean ran far above the returns that followed (Q -0.17 against
+    -0.95 by 30k env steps, on a scale where never succeeding is -1) and DSRL QF=20 stayed at its base's
+    success (0.10 at 40k, 10 sampled rollouts), while with the pair its Q sat closer to the returns
+    (-0.36 against -0.90) and it reached 0.40 at 40k (29 successes in 126 training episodes; seed 0 of
+    each, so a measured lead, not a settled result). ``--critic-reduction mean`` is DSRL's.
     The losses are compiled (``compile``): a run makes one update per env step, so the one-off
     compilation pays for itself within a few thousand steps; the updates are the same up to float
     reassociation."""
@@ -61,6 +67,9 @@ class SteeringSACConfig(SACConfig):
                                       "per-query is ~0.02 here)")
     duration_init_temperature: float = setting(0.002, "initial temperature of the chunk-length dim (its own entropy "
                                                "control)")
+    critic_reduction: str = setting("pair", "Q-ensemble reduction in the TD target: pair (min of a random pair; "
+                                    "the actor uses the mean), mean (DSRL), min, lcb (mean - k std)",
+                                    choices=CRITIC_REDUCTIONS)
     compile: bool = setting(True, "torch.compile the critic and actor losses of a gradient step (about a minute once "
                             "per process, then faster updates; the same updates up to float reassociation)")
 
