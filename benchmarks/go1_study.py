@@ -61,8 +61,8 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_budget_traces,
-                              plot_learning_curves, print_progress, recorded_steps, run_plan, seed_summary,
+from benchmarks.study import (binding_line, budget_table, compare, dispatch, equivalence_words, fmt, plot_budget,
+                              plot_budget_traces, plot_learning_curves, print_progress, recorded_steps, run_plan, seed_summary,
                               select_runs, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -523,8 +523,7 @@ def _headline_lines(h: dict[str, Any]) -> list[str]:
     for b in h["against"]:
         c, q = b["unpenalized_reward_vs"], t["queries_per_1000_steps"]["mean"] / b["queries_per_1000_steps"]["mean"]
         verdict = (f"delta {c['delta']:+.2f} [{c['delta_ci'][0]:+.2f}, {c['delta_ci'][1]:+.2f}], permutation p = "
-                   f"{c['permutation_p']:.3f}, TOST p = {c['tost_p']:.3f} ("
-                   + ("equivalent within 5%" if c["equivalent"] else "not shown equivalent within 5%") + ")"
+                   f"{c['permutation_p']:.3f}, TOST p = {c['tost_p']:.3f} ({equivalence_words(c)})"
                    if "delta" in c else f"needs >= 2 seeds of each ({c['n'][0]} and {c['n'][1]})")
         out.append(f"- **{t['method']} vs {b['method']}** ({b['env_steps'] / 1e6:g}M), unpenalised: {verdict}, with "
                    f"{1 - q:.0%} fewer queries ({paper[b['method']]}).")

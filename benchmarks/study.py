@@ -24,8 +24,8 @@ from typing import Any, Callable, Sequence
 
 __all__ = ["run_plan", "select_runs", "recorded_steps", "progress", "progress_lines", "print_progress",
            "write_json", "merge_json",
-           "dispatch", "ci", "compare", "seed_summary", "fmt", "budget_table", "plot_learning_curves", "plot_budget",
-           "plot_budget_traces", "save_figure", "pyplot"]
+           "dispatch", "ci", "compare", "equivalence_words", "seed_summary", "fmt", "budget_table",
+           "plot_learning_curves", "plot_budget", "plot_budget_traces", "save_figure", "pyplot"]
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -204,7 +204,22 @@ def compare(a: list[float], b: list[float]) -> dict[str, Any]:
     t = tost(a, b)
     return {"n": [len(a), len(b)], "delta": float(t.diff), "delta_ci": [float(x) for x in bootstrap_ci(a, b)],
             "permutation_p": float(permutation_test(a, b)), "tost_p": float(t.p), "tost_margin": float(t.margin),
-            "equivalent": bool(t.equivalent)}
+            "tost_p_lower": float(t.p_lower), "tost_p_upper": float(t.p_upper), "equivalent": bool(t.equivalent)}
+
+
+def equivalence_words(c: dict[str, Any], alpha: float = 0.05) -> str:
+    """The TOST verdict of a :func:`compare` result in words, naming the one-sided test that fails: "not worse
+    by more than 5%" (non-inferiority) can hold while equivalence fails because ``a`` may be more than 5% better."""
+    if c["equivalent"]:
+        return "equivalent within 5%"
+    lo, hi = c.get("tost_p_lower"), c.get("tost_p_upper")
+    if lo is not None and lo < alpha <= hi:
+        return (f"not shown equivalent within 5%: not worse by more than 5% (p = {lo:.3f}), but it may be more "
+                f"than 5% better (p = {hi:.3f})")
+    if hi is not None and hi < alpha <= lo:
+        return (f"not shown equivalent within 5%: not better by more than 5% (p = {hi:.3f}), but it may be more "
+                f"than 5% worse (p = {lo:.3f})")
+    return "not shown equivalent within 5%"
 
 
 def seed_summary(vals: list[float]) -> dict[str, Any]:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.study import binding_line, budget_table, run_plan, write_json
+from benchmarks.study import binding_line, budget_table, compare, equivalence_words, run_plan, write_json
 
 STEPS = 40
 
@@ -144,3 +144,15 @@ def test_status_reads_each_run_from_its_record_and_its_checkpoint(tmp_path):
     assert lines[1].startswith("b  main     under way") and f"{runner.env_steps:,} / 100 env steps" in lines[1]
     assert lines[2].endswith("recorded     at 50 of 100 env steps, no checkpoint")
     assert lines[-1] == "1 done, 1 under way, 1 recorded, 1 not started"
+
+
+def test_equivalence_words_name_the_one_sided_test_that_fails():
+    """TOST fails when either one-sided test does; a method a bit better than its baseline with a wide CI is
+    shown not worse by more than 5% (non-inferior) though not equivalent."""
+    base = [20.0, 19.0, 21.0, 20.5, 19.5]
+    better = compare([20.6, 19.2, 21.6, 21.1, 20.0], base)
+    assert not better["equivalent"] and better["tost_p_lower"] < 0.05 <= better["tost_p_upper"]
+    assert equivalence_words(better).startswith("not shown equivalent within 5%: not worse by more than 5% (p = ")
+    worse = compare([19.4, 18.2, 20.4, 19.9, 19.0], base)
+    assert worse["tost_p_upper"] < 0.05 <= worse["tost_p_lower"] and "not better by more than 5%" in equivalence_words(worse)
+    assert equivalence_words(compare(base, base)) == "equivalent within 5%"
