@@ -62,8 +62,8 @@ from typing import Any
 import numpy as np
 
 from benchmarks.study import (binding_line, budget_table, compare, dispatch, equivalence_words, fmt, plot_budget,
-                              plot_budget_traces, plot_learning_curves, print_progress, recorded_steps, run_plan, seed_summary,
-                              select_runs, write_json)
+                              plot_budget_traces, plot_learning_curves, print_progress, recorded_steps, run_plan,
+                              seed_summary, select_runs, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "go1_runs"

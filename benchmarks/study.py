@@ -212,14 +212,12 @@ def equivalence_words(c: dict[str, Any], alpha: float = 0.05) -> str:
     by more than 5%" (non-inferiority) can hold while equivalence fails because ``a`` may be more than 5% better."""
     if c["equivalent"]:
         return "equivalent within 5%"
-    lo, hi = c.get("tost_p_lower"), c.get("tost_p_upper")
-    if lo is not None and lo < alpha <= hi:
-        return (f"not shown equivalent within 5%: not worse by more than 5% (p = {lo:.3f}), but it may be more "
-                f"than 5% better (p = {hi:.3f})")
-    if hi is not None and hi < alpha <= lo:
-        return (f"not shown equivalent within 5%: not better by more than 5% (p = {hi:.3f}), but it may be more "
-                f"than 5% worse (p = {lo:.3f})")
-    return "not shown equivalent within 5%"
+    lower, upper = ("worse", c["tost_p_lower"]), ("better", c["tost_p_upper"])
+    if (lower[1] < alpha) == (upper[1] < alpha):  # both one-sided tests fail
+        return "not shown equivalent within 5%"
+    (held, p_held), (failed, p_failed) = (lower, upper) if lower[1] < alpha else (upper, lower)
+    return (f"not shown equivalent within 5%: not {held} by more than 5% (p = {p_held:.3f}), but it may be more "
+            f"than 5% {failed} (p = {p_failed:.3f})")
 
 
 def seed_summary(vals: list[float]) -> dict[str, Any]:
