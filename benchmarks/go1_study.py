@@ -449,7 +449,7 @@ def claim_lines(comparisons: dict[str, dict[str, Any]], pending_together: bool =
             continue
         out.append(f"- **{name}**, unpenalised reward: delta {u['delta']:+.2f} (bootstrap CI {u['delta_ci'][0]:+.2f} to "
                    f"{u['delta_ci'][1]:+.2f}), permutation p = {u['permutation_p']:.3f}, TOST p = {u['tost_p']:.3f} "
-                   f"({'equivalent within 5%' if u['equivalent'] else 'not shown equivalent within 5%'}).")
+                   f"({equivalence_words(u)}).")
     if pending_together and pending:
         out.append(f"- Waiting for >= 2 seeds of each (seeds so far): {'; '.join(pending)}.")
     return out

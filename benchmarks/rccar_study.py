@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from benchmarks.study import (binding_line, budget_table, compare, dispatch, fmt, plot_budget, plot_budget_traces,
+from benchmarks.study import (binding_line, budget_table, compare, dispatch, equivalence_words, fmt, plot_budget, plot_budget_traces,
                               plot_learning_curves, print_progress, recorded_steps, run_plan, seed_summary,
                               select_runs, write_json)
 
@@ -448,8 +448,7 @@ def _parity(a: dict[str, Any], st: dict[str, Any]) -> str:
     for b in ([a["fixed"], *a["also"]] if a["also"] else []):
         c = st["comparisons"].get(f"{a['method']} vs {b}", {})
         if "tost_p" in c:
-            said.append(f"{'shown' if c['tost_p'] < 0.05 else 'not shown'} equivalent to {b} within 5% "
-                        f"(TOST p = {c['tost_p']:.3f})")
+            said.append(f"against {b}, {equivalence_words(c)} (TOST p = {c['tost_p']:.3f})")
     own, ref = (st["table"].get(m, {}).get("throttle_travel") for m in (a["method"], "PPO-30Hz"))
     if "PPO-30Hz" in a["also"] and own and ref and ref["mean"] > 0:
         said.append(f"throttle travel {own['mean'] / ref['mean']:.2f} of PPO-30Hz's (paper, hardware: "
@@ -498,12 +497,10 @@ def _claims(st: dict[str, Any]) -> list[str]:
         u = c["unpenalized_reward"]
         if "delta" not in u:
             continue
-        verdict = ("equivalent within 5% (TOST p < 0.05)" if u["equivalent"] else
-                   "not shown equivalent within 5%")
         diff = "a difference" if u["permutation_p"] < 0.05 else "no significant difference"
         lines.append(f"- **{name}**, unpenalised reward: delta {u['delta']:+.2f} (bootstrap CI {u['delta_ci'][0]:+.2f} to "
                      f"{u['delta_ci'][1]:+.2f}), permutation p = {u['permutation_p']:.3f} ({diff}), TOST p = "
-                     f"{u['tost_p']:.3f}: {verdict}. Paper: comparable reward for the matched pairs.")
+                     f"{u['tost_p']:.3f}: {equivalence_words(u)}. Paper: comparable reward for the matched pairs.")
     tr = st["throttle_travel_ratio_vs_ppo30"]
     if tr:
         parts = ", ".join(f"{m} {v:.2f}" for m, v in tr.items() if m.startswith("TARC"))

@@ -208,16 +208,18 @@ def compare(a: list[float], b: list[float]) -> dict[str, Any]:
 
 
 def equivalence_words(c: dict[str, Any], alpha: float = 0.05) -> str:
-    """The TOST verdict of a :func:`compare` result in words, naming the one-sided test that fails: "not worse
-    by more than 5%" (non-inferiority) can hold while equivalence fails because ``a`` may be more than 5% better."""
+    """The TOST verdict of a :func:`compare` result in words. Where only one one-sided test fails it says which:
+    "not worse by more than 5%" (non-inferiority) can hold while ``a`` may be more than 5% better; where only
+    "not better" holds, what matters is that ``a`` may be more than 5% worse."""
     if c["equivalent"]:
         return "equivalent within 5%"
-    lower, upper = ("worse", c["tost_p_lower"]), ("better", c["tost_p_upper"])
-    if (lower[1] < alpha) == (upper[1] < alpha):  # both one-sided tests fail
+    worse_ok, better_ok = c["tost_p_lower"] < alpha, c["tost_p_upper"] < alpha
+    if worse_ok == better_ok:  # both one-sided tests fail
         return "not shown equivalent within 5%"
-    (held, p_held), (failed, p_failed) = (lower, upper) if lower[1] < alpha else (upper, lower)
-    return (f"not shown equivalent within 5%: not {held} by more than 5% (p = {p_held:.3f}), but it may be more "
-            f"than 5% {failed} (p = {p_failed:.3f})")
+    if worse_ok:
+        return (f"not shown equivalent within 5%: not worse by more than 5% (p = {c['tost_p_lower']:.3f}), but it may "
+                f"be more than 5% better (p = {c['tost_p_upper']:.3f})")
+    return f"not shown equivalent within 5%: it may be more than 5% worse (p = {c['tost_p_lower']:.3f})"
 
 
 def seed_summary(vals: list[float]) -> dict[str, Any]:

@@ -177,7 +177,7 @@ def test_own_hold_network_ablations_are_tested_for_the_papers_parity_claims():
     tost = st["comparisons"]["TARC-5, own hold network vs PPO-30Hz"]["tost_p"]
     fixed = st["comparisons"]["TARC-5, own hold network vs PPO-7.5Hz"]["tost_p"]
     assert tost < 0.05 and fixed < 0.05 and parity == (
-        f" Parity: shown equivalent to PPO-7.5Hz within 5% (TOST p = {fixed:.3f}); shown equivalent to PPO-30Hz "
+        f" Parity: against PPO-7.5Hz, equivalent within 5% (TOST p = {fixed:.3f}); against PPO-30Hz, equivalent "
         f"within 5% (TOST p = {tost:.3f}); throttle travel 1.00 of PPO-30Hz's (paper, hardware: 0.79).")
     # 4 against 4 seeds can reach p < 0.05 (1 / 70); 2 against 4 and 2 against 3 cannot, so the reading waits
     assert "too few seeds" not in study_mod._ablation_reading(a, "eval_train_starts")

@@ -154,5 +154,6 @@ def test_equivalence_words_name_the_one_sided_test_that_fails():
     assert not better["equivalent"] and better["tost_p_lower"] < 0.05 <= better["tost_p_upper"]
     assert equivalence_words(better).startswith("not shown equivalent within 5%: not worse by more than 5% (p = ")
     worse = compare([19.4, 18.2, 20.4, 19.9, 19.0], base)
-    assert worse["tost_p_upper"] < 0.05 <= worse["tost_p_lower"] and "not better by more than 5%" in equivalence_words(worse)
+    assert worse["tost_p_upper"] < 0.05 <= worse["tost_p_lower"]
+    assert equivalence_words(worse) == f"not shown equivalent within 5%: it may be more than 5% worse (p = {worse['tost_p_lower']:.3f})"
     assert equivalence_words(compare(base, base)) == "equivalent within 5%"
