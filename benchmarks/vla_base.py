@@ -64,6 +64,17 @@ def _step(folder: Path) -> int | None:
     return json.loads(meta.read_text()).get("pretrained", {}).get("step") if meta.is_file() else None
 
 
+def chosen_points(chosen: dict[str, Any]) -> list[tuple[str, float]]:
+    """The chosen base's success under every noise it was evaluated with (one ``base_eval*.json`` each: i.i.d.,
+    zero, the actor's tiled tanh ...), as (legend label, success) pairs for the plot."""
+    out = []
+    for e in chosen.get("all_evaluations", []):
+        noise = e["file"].removeprefix("base_eval").removesuffix(".json").lstrip("_") or "iid"
+        out.append((f"chosen, {noise} noise: {e['success_rate']:.2f} ({len(e['per_seed'])} seeds x "
+                    f"{e['episodes_per_seed']} ep.)", e["success_rate"]))
+    return out
+
+
 def plot(rec: dict[str, Any], path: Path) -> None:
     import matplotlib
 
@@ -87,17 +98,13 @@ def plot(rec: dict[str, Any], path: Path) -> None:
 
         b.errorbar([x["step"] for x in s], [x["success_rate"] for x in s], fmt="o-", capsize=3,
                    yerr=[[half(x, 0) for x in s], [half(x, 1) for x in s]], label="snapshot (i.i.d. noise, L = 20)")
-    ch = rec["chosen"]
-    if "success_rate" in ch and ch["step"] is not None:
-        b.plot([ch["step"]], [ch["success_rate"]], "r*", ms=14, label=f"chosen, i.i.d. noise: {ch['success_rate']:.2f} "
-                                                                    f"({len(ch['per_seed'])} seeds x {ch['episodes_per_seed']} ep.)")
-        if ch["zero_noise"]:
-            b.plot([ch["step"]], [ch["zero_noise"]["success_rate"]], "kx", ms=10,
-                   label=f"chosen, zero noise: {ch['zero_noise']['success_rate']:.2f}")
+    ch, marks = rec["chosen"], iter("*xsD^v")
+    for label, y in chosen_points(ch) if ch["step"] is not None else []:
+        b.plot([ch["step"]], [y], next(marks, "o"), ms=10, label=label)
     b.set_ylim(-0.05, 1.05)
     b.set_xlabel("optimiser step")
     b.set_ylabel("success rate, task 57")
-    b.set_title("base success by snapshot")
+    b.set_title("base success by snapshot and noise (L = 20)")
     b.grid(alpha=0.3)
     b.legend(fontsize=8)
     fig.tight_layout()

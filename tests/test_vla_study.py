@@ -263,6 +263,16 @@ def test_base_provenance_reads_what_the_commands_wrote(tmp_path, monkeypatch):
     assert rec["pretrain"]["loss_first"] == 1.0 and rec["demos"]["random_starts"] == 30
     assert str(tmp_path) not in (tmp_path / "results" / "vla_base.json").read_text()
     assert (tmp_path / "results" / "vla_base.png").stat().st_size > 0
+    # the study's base is the run folder, evaluated under the actor's noise and zero noise only: both are drawn
+    (run / "base_eval_tanh-tiled_std0.5.json").write_text(json.dumps({
+        "success_rate": 0.1, "success_rate_ci": [0.0, 0.2], "per_seed": {"0": 0.1, "1": 0.0, "2": 0.2},
+        "episodes_per_seed": 10, "length": 20, "noise": "tanh tiled"}))
+    (run / "base_eval_zero.json").write_text(json.dumps({
+        "success_rate": 0.3, "success_rate_ci": [0.3, 0.3], "per_seed": {"0": 0.3, "1": 0.3, "2": 0.3},
+        "episodes_per_seed": 10, "length": 20, "noise": "zero"}))
+    points = vla_base.chosen_points(vla_base.collect(demos, run, run)["chosen"])
+    assert points == [("chosen, tanh-tiled_std0.5 noise: 0.10 (3 seeds x 10 ep.)", 0.1),
+                      ("chosen, zero noise: 0.30 (3 seeds x 10 ep.)", 0.3)]
 
 
 def test_reference_lines_come_from_the_base_provenance_when_it_names_this_base(results):
