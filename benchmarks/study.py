@@ -122,31 +122,44 @@ def select_runs(runs: list[Any], only: str | None, prog: str) -> list[Any]:
 
 def recorded_steps(path: Path) -> int | None:
     """The env-step budget a run's committed JSON was trained to (None: no JSON yet). A run is done for
-    a budget when this reaches it; a larger ``--steps`` extends finished runs from their checkpoints."""
-    return int(json.loads(path.read_text())["config"]["steps"]) if path.exists() else None
+    a budget when this reaches it; a larger ``--steps`` extends finished runs from their checkpoints. A
+    partial record (``"partial": true``, left by a run in progress) counts the env steps it reached."""
+    if not path.exists():
+        return None
+    rec = json.loads(path.read_text())
+    return int(rec["train"]["env_steps"] if rec.get("partial") else rec["config"]["steps"])
+
+
+def ppo_under_way(run: Any, work: Path) -> dict[str, Any] | None:
+    """A PPO run's place from its checkpoint ``work/<name>/checkpoint.pt`` (None: no checkpoint): env steps,
+    the last iteration's training return and the checkpoint's age."""
+    from tarc_core.ppo.checkpoint import read_checkpoint
+
+    ckpt = work / run.name / "checkpoint.pt"
+    if not ckpt.is_file():
+        return None
+    state = read_checkpoint(ckpt)
+    ret = (state["history"][-1] if state["history"] else {}).get("episode_return")
+    return {"env_steps": int(state["env_steps"]), "episode_return": ret,
+            "detail": "training return " + ("-" if ret is None else f"{ret:.3f}"),
+            "minutes_since_checkpoint": (time.time() - ckpt.stat().st_mtime) / 60}
 
 
 def progress(runs: Sequence[Any], record: Callable[[Any], Path], target: Callable[[Any], int],
-             work: Path) -> list[dict[str, Any]]:
+             work: Path, under_way: Callable[[Any, Path], dict[str, Any] | None] = ppo_under_way) -> list[dict[str, Any]]:
     """Where each run of a plan stands (``status``): ``done`` (its JSON ``record(run)`` reaches its
-    ``target``), ``under way`` (a PPO checkpoint in ``work/<name>``: its env steps, the last iteration's
-    training return and the checkpoint's age; a study that was stopped leaves its runs under way with an
-    old checkpoint), ``recorded`` (a JSON for a smaller budget and no checkpoint: ``run`` would train it
-    again from the start) or ``not started``."""
-    from tarc_core.ppo.checkpoint import read_checkpoint
-
+    ``target``), ``under way`` (``under_way(run, work)`` finds its checkpoint: env steps, a ``detail`` and the
+    checkpoint's age; a study that was stopped leaves its runs under way with an old checkpoint), ``recorded``
+    (a JSON for a smaller budget and no checkpoint: ``run`` would train it again from the start) or
+    ``not started``."""
     rows = []
     for run in runs:
         row: dict[str, Any] = {"name": run.name, "group": run.group, "target": int(target(run)),
                                "recorded_steps": recorded_steps(record(run))}
-        ckpt = work / run.name / "checkpoint.pt"
         if row["recorded_steps"] is not None and row["recorded_steps"] >= row["target"]:
             row["state"] = "done"
-        elif ckpt.is_file():
-            state = read_checkpoint(ckpt)
-            last = state["history"][-1] if state["history"] else {}
-            row.update(state="under way", env_steps=int(state["env_steps"]), episode_return=last.get("episode_return"),
-                       minutes_since_checkpoint=(time.time() - ckpt.stat().st_mtime) / 60)
+        elif (found := under_way(run, work)) is not None:
+            row.update(state="under way", **found)
         else:
             row["state"] = "recorded" if row["recorded_steps"] is not None else "not started"
         rows.append(row)
@@ -160,9 +173,9 @@ def progress_lines(rows: list[dict[str, Any]]) -> list[str]:
     for r in rows:
         line = f"{r['name']:<{width}}  {r['group']:<8} {r['state']:<12}"
         if r["state"] == "under way":
-            ret = "-" if r["episode_return"] is None else f"{r['episode_return']:.3f}"
             line += (f" {r['env_steps']:>12,} / {r['target']:,} env steps ({r['env_steps'] / r['target']:.0%}), "
-                     f"training return {ret}, checkpoint {r['minutes_since_checkpoint']:.0f} min old")
+                     f"{r['detail']}" + ("" if r["minutes_since_checkpoint"] is None else
+                                         f", checkpoint {r['minutes_since_checkpoint']:.0f} min old"))
         elif r["state"] == "recorded":
             line += f" at {r['recorded_steps']:,} of {r['target']:,} env steps, no checkpoint"
         out.append(line.rstrip())
@@ -171,11 +184,11 @@ def progress_lines(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def print_progress(runs: Sequence[Any], record: Callable[[Any], Path], target: Callable[[Any], int],
-                   work: Path) -> None:
+                   work: Path, under_way: Callable[[Any, Path], dict[str, Any] | None] = ppo_under_way) -> None:
     """``status``: print :func:`progress_lines` of :func:`progress` (same arguments). A reader that stops
     early (``status | head``) ends the output quietly."""
     try:
-        print("\n".join(progress_lines(progress(runs, record, target, work))), flush=True)
+        print("\n".join(progress_lines(progress(runs, record, target, work, under_way))), flush=True)
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at interpreter exit
 

@@ -1,6 +1,7 @@
 """The paper's VLA study (section 4, figure 5) on LIBERO task 57 with a pi0-class base trained here.
 
     python -m benchmarks.vla_study run --base BASE --workers 2     # resumable, built up run by run
+    python -m benchmarks.vla_study status                           # done / under way (env steps, success) / not started
     python -m benchmarks.vla_study aggregate                        # table, tests, figure 5
 
 ``BASE`` is a lerobot pi0 folder: the public ``lerobot/pi0_libero_finetuned`` where the Hub is
@@ -33,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import compare, dispatch, fmt, run_plan, seed_summary, write_json
+from benchmarks.study import compare, dispatch, fmt, print_progress, run_plan, seed_summary, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "vla_runs"
@@ -70,6 +71,10 @@ class Run:
     seed: int
     mode: dict[str, Any]
     probe: bool = False  # a targeted run (PROBES), not a row of the tables
+
+    @property
+    def group(self) -> str:
+        return "probe" if self.probe else "main"
 
 
 def plan(seeds: list[int]) -> list[Run]:
@@ -185,11 +190,40 @@ def run_one(run: Run, args, work: Path) -> dict[str, Any]:
     return record(history, partial=False)
 
 
+def selected(args) -> list[Run]:
+    """The plan's runs for ``--seeds``, those of the ``--only`` stems where given."""
+    only = set(args.only.split(",")) if args.only else None
+    return [r for r in plan(args.seeds) if not only or r.name.rsplit("_s", 1)[0] in only]
+
+
+def under_way(run: Run, work: Path) -> dict[str, Any] | None:
+    """``status`` of a run folder in ``work``: env steps of its newest checkpoint and that checkpoint's
+    sampled / mode success, or, before its first checkpoint, how long ago it started (None: no folder)."""
+    from tarc_vla.training.checkpoint import TRAIN_CONFIG, TRAINER_STATE, latest_checkpoint
+
+    folder = work / run.name
+    ckpt = latest_checkpoint(folder)
+    if ckpt is None:
+        started = folder / TRAIN_CONFIG  # the trainer writes it as it starts
+        return None if not started.is_file() else {
+            "env_steps": 0, "minutes_since_checkpoint": None,
+            "detail": f"started {(time.time() - started.stat().st_mtime) / 60:.0f} min ago, no checkpoint yet"}
+    state = json.loads((ckpt / "training_state" / TRAINER_STATE).read_text())
+    ev = ckpt / "eval_info.json"
+    if ev.is_file():
+        e = json.loads(ev.read_text())
+        detail = (f"success sampled {e['success_rate']:.2f} / mode {e['deterministic_eval']['success_rate']:.2f}, "
+                  f"pi0 calls / episode {e['pi0_calls_per_episode']:.1f}")
+    else:
+        detail = "checkpoint not yet evaluated"
+    return {"env_steps": int(state["env_steps"]), "detail": detail,
+            "minutes_since_checkpoint": (time.time() - ckpt.stat().st_mtime) / 60}
+
+
 def run_all(args) -> None:
     """Every run of the plan not yet done, ``--workers`` at a time on Ray (``--address``: a running cluster)."""
     work = Path(args.work).expanduser()
-    only = set(args.only.split(",")) if args.only else None
-    runs = [r for r in plan(args.seeds) if not only or r.name.rsplit("_s", 1)[0] in only]
+    runs = selected(args)
 
     def describe(rec: dict[str, Any]) -> str:
         last = rec["checkpoints"][-1]
@@ -641,11 +675,17 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--work", default=DEFAULT_WORK, help="run folders with checkpoints (not committed)")
     r.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     r.add_argument("--address", default=None, help="a running Ray cluster (`ray start --head`); default: a local one")
+    st = sub.add_parser("status", help="which runs are done, under way (env steps and success at their newest "
+                        "checkpoint), recorded without a checkpoint, or not started")
+    st.add_argument("--steps", type=int, default=50_000, help="env steps per run")
+    st.add_argument("--seeds", type=_seeds, default=[0, 1, 2, 3, 4], help="training seeds (comma list)")
+    st.add_argument("--only", default=None, help="comma list of run stems, e.g. TARC-c20,DSRL-QF20")
+    st.add_argument("--work", default=DEFAULT_WORK, help="run folders with checkpoints (not committed)")
     sub.add_parser("aggregate")
     args = p.parse_args(argv)
-    if args.cmd == "run":
+    if args.cmd in ("run", "status"):
         for k in ("steps", "eval_every", "eval_episodes", "utd", "batch_size", "warmup", "workers"):
-            if getattr(args, k) < 1:
+            if getattr(args, k, 1) < 1:
                 p.error(f"--{k.replace('_', '-')} must be >= 1, got {getattr(args, k)}")
         if not args.seeds:
             p.error("--seeds needs at least one seed")
@@ -653,8 +693,12 @@ def main(argv: list[str] | None = None) -> None:
         bad = [x for x in (args.only.split(",") if args.only else []) if x not in stems]
         if bad:
             p.error(f"--only {','.join(bad)} is unknown; allowed: {', '.join(sorted(stems))}")
-        if not Path(args.base).expanduser().is_dir() and args.base.startswith((".", "/", "~")):
-            p.error(f"--base folder {args.base} does not exist")
+    if args.cmd == "status":
+        print_progress(selected(args), lambda r: RUNS / f"{r.name}.json", lambda r: args.steps,
+                       Path(args.work).expanduser(), under_way)
+        return
+    if args.cmd == "run" and not Path(args.base).expanduser().is_dir() and args.base.startswith((".", "/", "~")):
+        p.error(f"--base folder {args.base} does not exist")
     dispatch(args, run_all, aggregate)
 
 

@@ -133,7 +133,7 @@ def test_aggregate_builds_table_tests_and_figures(results):
     assert "/somewhere/on/this/machine" not in (results / "vla_summary.json").read_text()
 
 
-def test_a_partial_record_is_not_done_and_shows_as_in_progress(results):
+def test_a_partial_record_is_not_done_and_shows_as_in_progress(results, capsys):
     """A run cut short (a session's end) leaves a partial record after each checkpoint: it is resumed, not
     skipped; the tables leave it out and the note lists its checkpoints."""
     run = next(r for r in vla_study.plan([0]) if r.name == "DSRL-QF20_s0")
@@ -153,6 +153,16 @@ def test_a_partial_record_is_not_done_and_shows_as_in_progress(results):
     (vla_study.RUNS / "TARC-c20_s0.json").write_text(json.dumps(_record("TARC c=20", 0, [3, 5], [40, 40])))
     summary = vla_study.aggregate(None)
     assert summary["methods"] == ["TARC c=20"] and summary["runs"] == 1  # the partial run is not in the tables
+    # `status`: the finished run is done; the partial one, whose checkpoint went with its session, reads as
+    # recorded at the env steps it reached (a new `run` trains it again from the start)
+    partial["train"]["env_steps"] = 1000
+    (vla_study.RUNS / "DSRL-QF20_s0.json").write_text(json.dumps(partial))
+    capsys.readouterr()
+    vla_study.main(["status", "--only", "DSRL-QF20,TARC-c20", "--seeds", "0", "--steps", "2000",
+                    "--work", str(results / "work")])
+    assert capsys.readouterr().out.splitlines() == [
+        "DSRL-QF20_s0  main     recorded     at 1,000 of 2,000 env steps, no checkpoint",
+        "TARC-c20_s0   main     done", "1 done, 1 recorded"]
     assert "| DSRL QF=20, seed 0 | 1,000 | 0.20 |" in (results / "vla_study.md").read_text()
     (vla_study.RUNS / "DSRL-QF20_s0.json").write_text(json.dumps({k: v for k, v in partial.items() if k != "partial"}))
     assert vla_study._done(run, 2000)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from benchmarks.vla_study import Run, under_way
 from tarc_core.sac import SACConfig
 from tarc_core.smdp import decision_rewards, penalize
 from tarc_core.settings import from_dict, to_dict
@@ -186,6 +187,8 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     a_out = tmp_path / "a"
     calls0 = backbone.calls
     a = Trainer(_cfg(a_out), env=env, backbone=backbone)
+    run_a = Run("a", "TARC c=20", 0, {})  # the study's `status` reads the run folder the trainer writes
+    assert under_way(run_a, tmp_path) is None
     hist = a.train()
     a_resets = env.resets.tolist()
     assert len(hist) == 1 and backbone.calls > calls0
@@ -211,6 +214,13 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     for e in info["per_episode"]:
         assert set(e["chunk_length"]) == {"mean", "std", "min", "max"} and sum(e["chunk_lengths"]) >= e["env_steps"]
     assert (a_out / "tensorboard").is_dir()
+    status = under_way(run_a, tmp_path)
+    assert status["env_steps"] == a.env_steps and status["detail"] == (
+        f"success sampled {info['success_rate']:.2f} / mode {info['deterministic_eval']['success_rate']:.2f}, "
+        f"pi0 calls / episode {info['pi0_calls_per_episode']:.1f}")
+    (tmp_path / "started").mkdir()  # a run that has written its config and not yet its first checkpoint
+    (tmp_path / "started" / "train_config.json").write_bytes((a_out / "train_config.json").read_bytes())
+    assert under_way(Run("started", "TARC c=20", 0, {}), tmp_path)["detail"] == "started 0 min ago, no checkpoint yet"
 
     # resume: everything the run had at its last checkpoint comes back (weights, target, Adam states,
     # temperature, replay buffer and its sampler, every generator, counters, env init-state counters)
@@ -224,6 +234,7 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
     saved_wall = json.loads((ck / "training_state" / "trainer_state.json").read_text())["wall_time_s"]
     assert 0 < saved_wall < a.wall_time_s  # the evaluation after saving is counted in the run's total
     (ck / "eval_info.json").unlink()  # as if the session had ended during this checkpoint's evaluation
+    assert under_way(run_a, tmp_path)["detail"] == "checkpoint not yet evaluated"
     resumed = Trainer(_cfg(a_out, steps=40), resume=True, env=env, backbone=backbone)
     assert resumed.unevaluated == ck and resumed.history == [] and resumed.wall_time_s == saved_wall
     assert resumed.env_steps == a.env_steps and resumed.decisions == a.decisions and resumed.cost == a.cost
