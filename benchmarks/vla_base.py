@@ -5,8 +5,9 @@
 Reads what the commands wrote (``DEMOS/demos_summary.json`` from ``tarc-vla demos``,
 ``BASE_RUN/pretrain_log.json`` from ``tarc-vla pretrain --keep-snapshots``, every
 ``base_eval.json`` from ``tarc-vla base-eval``) and writes ``benchmarks/results/vla_base.json``
-(no local paths) and ``vla_base.png``: the flow-matching loss over training and the success of
-each evaluated snapshot with i.i.d. noise, the chosen one marked.
+(no local paths) and ``vla_base.png``: the flow-matching loss over training, the success of each
+evaluated snapshot with i.i.d. noise, the chosen one under each noise it was evaluated with, and its
+success against the chunk length L (``tarc-vla base-eval --length L --out BASE/base_eval_<noise>_L<L>.json``).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -64,15 +66,37 @@ def _step(folder: Path) -> int | None:
     return json.loads(meta.read_text()).get("pretrained", {}).get("step") if meta.is_file() else None
 
 
+def noise_name(e: dict[str, Any]) -> str:
+    """The noise one listed evaluation was run with: the ``--noise`` (and ``--noise-std``) in its file name as
+    ``tarc-vla base-eval`` writes it (``base_eval.json`` is i.i.d., ``base_eval_<noise>[_std<S>].json``; a
+    trailing ``_L<length>`` names its chunk length), else read from its description."""
+    if "file" in e:
+        stem = re.sub(r"_L\d+$", "", e["file"].removesuffix(".json").removeprefix("base_eval").lstrip("_"))
+        name = stem.replace("_std", ", std ") or "iid"
+    else:
+        name = "zero" if e["noise"].startswith("all-zero") else "iid"
+    return "i.i.d." if name == "iid" else name
+
+
+def evaluation_label(e: dict[str, Any]) -> str:
+    """E.g. ``zero noise, L = 27 (1 seed)``: what an evaluation of the base measured."""
+    n = len(e["per_seed"])
+    return f"{noise_name(e)} noise, L = {e['length']} ({n} seed{'s' if n > 1 else ''})"
+
+
 def chosen_points(chosen: dict[str, Any]) -> list[tuple[str, float]]:
-    """The chosen base's success under every noise it was evaluated with (one ``base_eval*.json`` each: i.i.d.,
-    zero, the actor's tiled tanh ...), as (legend label, success) pairs for the plot."""
-    out = []
+    """The chosen base's success under every noise and chunk length it was evaluated with (one
+    ``base_eval*.json`` each), as (legend label, success) pairs for the plot."""
+    return [(f"chosen, {evaluation_label(e)}: {e['success_rate']:.2f}", e["success_rate"])
+            for e in chosen.get("all_evaluations", [])]
+
+
+def by_length(chosen: dict[str, Any]) -> dict[str, list[tuple[int, float]]]:
+    """The chosen base's success against the chunk length L it ran open loop, per noise (sorted by L)."""
+    out: dict[str, list[tuple[int, float]]] = {}
     for e in chosen.get("all_evaluations", []):
-        noise = e["file"].removeprefix("base_eval").removesuffix(".json").lstrip("_") or "iid"
-        out.append((f"chosen, {noise} noise: {e['success_rate']:.2f} ({len(e['per_seed'])} seeds x "
-                    f"{e['episodes_per_seed']} ep.)", e["success_rate"]))
-    return out
+        out.setdefault(noise_name(e), []).append((e["length"], e["success_rate"]))
+    return {k: sorted(v) for k, v in out.items()}
 
 
 def plot(rec: dict[str, Any], path: Path) -> None:
@@ -81,7 +105,7 @@ def plot(rec: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(16, 4))
     curve = rec["pretrain"]["loss_curve"]
     a.plot([c[0] for c in curve], [c[1] for c in curve], lw=1)
     a.set_yscale("log")
@@ -101,10 +125,18 @@ def plot(rec: dict[str, Any], path: Path) -> None:
     ch, marks = rec["chosen"], iter("*xsD^v")
     for label, y in chosen_points(ch) if ch["step"] is not None else []:
         b.plot([ch["step"]], [y], next(marks, "o"), ms=10, label=label)
+    for noise, pts in by_length(ch).items():
+        c.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{noise} noise")
+    c.set_ylim(-0.05, 1.05)
+    c.set_xlabel("chunk length L (actions run open loop per pi0 call)")
+    c.set_ylabel("success rate, task 57")
+    c.set_title("chosen base by chunk length")
+    c.grid(alpha=0.3)
+    c.legend(fontsize=8)
     b.set_ylim(-0.05, 1.05)
     b.set_xlabel("optimiser step")
     b.set_ylabel("success rate, task 57")
-    b.set_title("base success by snapshot and noise (L = 20)")
+    b.set_title("base success by snapshot and noise")
     b.grid(alpha=0.3)
     b.legend(fontsize=8)
     fig.tight_layout()

@@ -432,19 +432,24 @@ def aggregate(args) -> dict[str, Any]:
     return summary
 
 
-def base_references(bases: list[dict[str, Any]]) -> list[tuple[str, float]]:
-    """The unsteered base's success rates to draw as reference lines: every evaluation listed in
-    ``vla_base.json`` (i.i.d. and zero noise, each L) when it describes this base, else the runs' own record."""
+def base_references(bases: list[dict[str, Any]]) -> list[tuple[str, float, int]]:
+    """The unsteered base's success rates to draw as reference lines, (label, success, chunk length L):
+    every evaluation listed in ``vla_base.json`` (each noise, each L) when it describes this base, else the
+    runs' own record."""
+    from benchmarks.vla_base import evaluation_label
+
     prov = RESULTS / "vla_base.json"
     names = {b["name"] for b in bases}
     if prov.is_file():
         chosen = json.loads(prov.read_text())["chosen"]
         if chosen.get("snapshot") in names:
-            return [(f"base, {'zero' if e['noise'].startswith('all-zero') else 'i.i.d.'} noise, L = {e['length']} "
-                     f"({len(e['per_seed'])} seed{'s' if len(e['per_seed']) > 1 else ''})", e["success_rate"])
+            return [(f"base, {evaluation_label(e)}", e["success_rate"], e["length"])
                     for e in chosen.get("all_evaluations", [])]
-    return [(f"base, i.i.d. noise, L = {b['length']}", b["success_rate_iid_noise"]) for b in bases[:1]
+    return [(f"base, i.i.d. noise, L = {b['length']}", b["success_rate_iid_noise"], b["length"]) for b in bases[:1]
             if "success_rate_iid_noise" in b]
+
+
+FIXED_LENGTHS = tuple(mode["qf"] for _, _, mode in METHODS if "qf" in mode)  # the DSRL baselines' L: 20, 32
 
 
 def _plot_figure5(methods: list[str], s: dict[str, Any]) -> None:
@@ -476,7 +481,8 @@ def _plot_figure5(methods: list[str], s: dict[str, Any]) -> None:
                    fmt="o", color=colors[m], ms=8, capsize=3, label=m)
     styles = ("--", ":", "-.", (0, (1, 3)))
     for ax in (a, b):
-        for (label, value), ls in zip(s["base_references"], styles):
+        drawn = [r for r in s["base_references"] if r[2] in FIXED_LENGTHS]  # every L is listed in the note
+        for (label, value, _), ls in zip(drawn, styles):
             ax.axhline(value, color="gray", ls=ls, lw=1, label=label)
         ax.set_ylim(-0.05, 1.05)
         ax.set_ylabel("success rate (10 rollouts)")
@@ -595,7 +601,7 @@ def _write_note(s: dict[str, Any], targeted: list[str] = ()) -> None:
                        f"({b['episodes_per_seed']} episodes x {len(b['per_seed'])} seeds){zero}.")
     if s["base_references"]:
         out += ["", "**Unsteered base (reference lines in the plots).** " +
-                "; ".join(f"{label}: {value:.2f}" for label, value in s["base_references"]) + "."]
+                "; ".join(f"{label}: {value:.2f}" for label, value, _ in s["base_references"]) + "."]
     st = s["settings"]
     out += ["", f"**Settings.** {st['eval_episodes']} evaluation rollouts per checkpoint every {st['eval_every']:,} env steps "
             f"(official init states 0-{st['eval_episodes'] - 1}); steering observation `{st['encoder']}`, noise `{st['noise']}`, "

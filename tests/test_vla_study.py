@@ -280,19 +280,24 @@ def test_base_provenance_reads_what_the_commands_wrote(tmp_path, monkeypatch):
     (run / "base_eval_zero.json").write_text(json.dumps({
         "success_rate": 0.3, "success_rate_ci": [0.3, 0.3], "per_seed": {"0": 0.3, "1": 0.3, "2": 0.3},
         "episodes_per_seed": 10, "length": 20, "noise": "zero"}))
-    points = vla_base.chosen_points(vla_base.collect(demos, run, run)["chosen"])
-    assert points == [("chosen, tanh-tiled_std0.5 noise: 0.10 (3 seeds x 10 ep.)", 0.1),
-                      ("chosen, zero noise: 0.30 (3 seeds x 10 ep.)", 0.3)]
+    (run / "base_eval_zero_L27.json").write_text(json.dumps({
+        "success_rate": 0.5, "success_rate_ci": [None, None], "per_seed": {"0": 0.5}, "episodes_per_seed": 10,
+        "length": 27, "noise": "zero"}))
+    chosen = vla_base.collect(demos, run, run)["chosen"]
+    assert vla_base.chosen_points(chosen) == [("chosen, tanh-tiled, std 0.5 noise, L = 20 (3 seeds): 0.10", 0.1),
+                                              ("chosen, zero noise, L = 20 (3 seeds): 0.30", 0.3),
+                                              ("chosen, zero noise, L = 27 (1 seed): 0.50", 0.5)]
+    assert vla_base.by_length(chosen) == {"tanh-tiled, std 0.5": [(20, 0.1)], "zero": [(20, 0.3), (27, 0.5)]}
 
 
 def test_reference_lines_come_from_the_base_provenance_when_it_names_this_base(results):
     bases = [{"name": "base57", "success_rate_iid_noise": 0.3, "length": 20}]
-    assert vla_study.base_references(bases) == [("base, i.i.d. noise, L = 20", 0.3)]
+    assert vla_study.base_references(bases) == [("base, i.i.d. noise, L = 20", 0.3, 20)]
     (results / "vla_base.json").write_text(json.dumps({"chosen": {"snapshot": "base57", "all_evaluations": [
         {"noise": "iid N(0,1) [50, 32] per query", "length": 20, "per_seed": {"0": 0.2, "1": 0.4}, "success_rate": 0.3},
         {"noise": "all-zero [50, 32] (deterministic)", "length": 32, "per_seed": {"0": 0.5}, "success_rate": 0.5}]}}))
-    assert vla_study.base_references(bases) == [("base, i.i.d. noise, L = 20 (2 seeds)", 0.3),
-                                                ("base, zero noise, L = 32 (1 seed)", 0.5)]
+    assert vla_study.base_references(bases) == [("base, i.i.d. noise, L = 20 (2 seeds)", 0.3, 20),
+                                                ("base, zero noise, L = 32 (1 seed)", 0.5, 32)]
     assert vla_study.base_references([{"name": "other"}]) == []  # a provenance file of another base is not used
 
 
