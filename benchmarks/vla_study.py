@@ -247,9 +247,10 @@ def progress_lines(partials: list[dict[str, Any]]) -> list[str]:
     if not partials:
         return []
     out = ["## Runs in progress", "", "Their partial records, left out of every table and test until the run ends. "
-           "The base's success under the same noise as each evaluation (`tarc-vla base-eval`) where measured.", "",
+           "The base's success under the same noise as each evaluation (`tarc-vla base-eval`, L = 20) where measured; "
+           "mean chunk length L of the sampled and the mode evaluation.", "",
            "| run | env steps | success, sampled | base, same noise | success, mode | base, zero noise | "
-           "pi0 calls / episode (sampled) |", "|---|---|---|---|---|---|---|"]
+           "pi0 calls / episode (sampled) | L, sampled / mode |", "|---|---|---|---|---|---|---|---|"]
     for r in partials:
         by_noise, std = r["base"].get("success_rate_by_noise", {}), r["config"].get("policy", {}).get("init_std", 1.0)
 
@@ -259,7 +260,13 @@ def progress_lines(partials: list[dict[str, Any]]) -> list[str]:
 
         out += [f"| {r['method']}, seed {r['seed']} | {c['env_steps']:,} | {c['success_rate']:.2f} | {base(c)} | "
                 f"{fmt(c.get('deterministic_eval', {}).get('success_rate', math.nan))} | {base(c.get('deterministic_eval', {}))} | "
-                f"{c['pi0_calls_per_episode']:.1f} |" for c in r["checkpoints"]]
+                f"{c['pi0_calls_per_episode']:.1f} | {c['chunk_length']['mean']:.1f} / "
+                f"{fmt(c.get('deterministic_eval', {}).get('chunk_length', {}).get('mean', math.nan), 1)} |"
+                for c in r["checkpoints"]]
+    refs = base_references([r["base"] for r in partials])
+    if refs:  # an adaptive L runs the base at other lengths than the baselines' 20: its success there
+        out += ["", "The unsteered base at each chunk length it was measured at: " +
+                "; ".join(f"{label.removeprefix('base, ')}: {value:.2f}" for label, value, _ in refs) + "."]
     return out + [""]
 
 
@@ -436,7 +443,7 @@ def base_references(bases: list[dict[str, Any]]) -> list[tuple[str, float, int]]
     """The unsteered base's success rates to draw as reference lines, (label, success, chunk length L):
     every evaluation listed in ``vla_base.json`` (each noise, each L) when it describes this base, else the
     runs' own record."""
-    from benchmarks.vla_base import evaluation_label
+    from benchmarks.vla_base import evaluation_label, noise_name
 
     prov = RESULTS / "vla_base.json"
     names = {b["name"] for b in bases}
@@ -444,7 +451,7 @@ def base_references(bases: list[dict[str, Any]]) -> list[tuple[str, float, int]]
         chosen = json.loads(prov.read_text())["chosen"]
         if chosen.get("snapshot") in names:
             return [(f"base, {evaluation_label(e)}", e["success_rate"], e["length"])
-                    for e in chosen.get("all_evaluations", [])]
+                    for e in sorted(chosen.get("all_evaluations", []), key=lambda e: (noise_name(e), e["length"]))]
     return [(f"base, i.i.d. noise, L = {b['length']}", b["success_rate_iid_noise"], b["length"]) for b in bases[:1]
             if "success_rate_iid_noise" in b]
 

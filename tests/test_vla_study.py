@@ -299,6 +299,12 @@ def test_reference_lines_come_from_the_base_provenance_when_it_names_this_base(r
     assert vla_study.base_references(bases) == [("base, i.i.d. noise, L = 20 (2 seeds)", 0.3, 20),
                                                 ("base, zero noise, L = 32 (1 seed)", 0.5, 32)]
     assert vla_study.base_references([{"name": "other"}]) == []  # a provenance file of another base is not used
+    # a run in progress is read beside the base at every L measured (an adaptive L runs it at other lengths)
+    partial = {**_record("TARC c=20", 0, [2, 4], [30, 30]), "partial": True, "base": bases[0]}
+    _evaluate_both_ways(partial)
+    lines = vla_study.progress_lines([partial])
+    assert lines[-2] == ("The unsteered base at each chunk length it was measured at: i.i.d. noise, L = 20 (2 seeds): "
+                         "0.30; zero noise, L = 32 (1 seed): 0.50.")
 
 
 def test_both_evaluations_and_the_base_under_the_same_noise_reach_the_table(results):
