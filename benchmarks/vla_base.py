@@ -22,6 +22,7 @@ from typing import Any
 from benchmarks.study import write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
+DEFAULT_LENGTH = 20  # `tarc-vla base-eval`'s default chunk length (DSRL's QF): the snapshots' and the middle panel's
 
 
 def _eval_summary(path: Path) -> dict[str, Any] | None:
@@ -123,7 +124,8 @@ def plot(rec: dict[str, Any], path: Path) -> None:
         b.errorbar([x["step"] for x in s], [x["success_rate"] for x in s], fmt="o-", capsize=3,
                    yerr=[[half(x, 0) for x in s], [half(x, 1) for x in s]], label="snapshot (i.i.d. noise, L = 20)")
     ch, marks = rec["chosen"], iter("*xsD^v")
-    for label, y in chosen_points(ch) if ch["step"] is not None else []:
+    at_qf = {"all_evaluations": [e for e in ch.get("all_evaluations", []) if e["length"] == DEFAULT_LENGTH]}
+    for label, y in chosen_points(at_qf) if ch["step"] is not None else []:
         b.plot([ch["step"]], [y], next(marks, "o"), ms=10, label=label)
     for noise, pts in by_length(ch).items():
         c.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{noise} noise")
@@ -136,7 +138,7 @@ def plot(rec: dict[str, Any], path: Path) -> None:
     b.set_ylim(-0.05, 1.05)
     b.set_xlabel("optimiser step")
     b.set_ylabel("success rate, task 57")
-    b.set_title("base success by snapshot and noise")
+    b.set_title(f"base success by snapshot and noise (L = {DEFAULT_LENGTH})")
     b.grid(alpha=0.3)
     b.legend(fontsize=8)
     fig.tight_layout()
