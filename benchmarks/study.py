@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-__all__ = ["run_plan", "select_runs", "recorded_steps", "progress", "progress_lines", "print_progress",
+__all__ = ["run_plan", "select_runs", "recorded_steps", "minutes_since", "ppo_under_way", "progress", "progress_lines", "print_progress",
            "write_json", "merge_json",
            "dispatch", "ci", "compare", "equivalence_words", "seed_summary", "fmt", "budget_table",
            "plot_learning_curves", "plot_budget", "plot_budget_traces", "save_figure", "pyplot"]
@@ -130,6 +130,11 @@ def recorded_steps(path: Path) -> int | None:
     return int(rec["train"]["env_steps"] if rec.get("partial") else rec["config"]["steps"])
 
 
+def minutes_since(path: Path) -> float:
+    """Minutes since ``path`` was last written (a checkpoint's age in ``status``)."""
+    return (time.time() - path.stat().st_mtime) / 60
+
+
 def ppo_under_way(run: Any, work: Path) -> dict[str, Any] | None:
     """A PPO run's place from its checkpoint ``work/<name>/checkpoint.pt`` (None: no checkpoint): env steps,
     the last iteration's training return and the checkpoint's age."""
@@ -142,7 +147,7 @@ def ppo_under_way(run: Any, work: Path) -> dict[str, Any] | None:
     ret = (state["history"][-1] if state["history"] else {}).get("episode_return")
     return {"env_steps": int(state["env_steps"]), "episode_return": ret,
             "detail": "training return " + ("-" if ret is None else f"{ret:.3f}"),
-            "minutes_since_checkpoint": (time.time() - ckpt.stat().st_mtime) / 60}
+            "minutes_since_checkpoint": minutes_since(ckpt)}
 
 
 def progress(runs: Sequence[Any], record: Callable[[Any], Path], target: Callable[[Any], int],

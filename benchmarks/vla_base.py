@@ -22,7 +22,6 @@ from typing import Any
 from benchmarks.study import write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
-DEFAULT_LENGTH = 20  # `tarc-vla base-eval`'s default chunk length (DSRL's QF): the snapshots' and the middle panel's
 
 
 def _eval_summary(path: Path) -> dict[str, Any] | None:
@@ -106,6 +105,10 @@ def plot(rec: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from tarc_vla.base.base_eval import BaseEvalConfig
+
+    qf = BaseEvalConfig().length  # base-eval's default L (DSRL's QF): the snapshots' and the middle panel's
+
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(16, 4))
     curve = rec["pretrain"]["loss_curve"]
     a.plot([c[0] for c in curve], [c[1] for c in curve], lw=1)
@@ -124,7 +127,7 @@ def plot(rec: dict[str, Any], path: Path) -> None:
         b.errorbar([x["step"] for x in s], [x["success_rate"] for x in s], fmt="o-", capsize=3,
                    yerr=[[half(x, 0) for x in s], [half(x, 1) for x in s]], label="snapshot (i.i.d. noise, L = 20)")
     ch, marks = rec["chosen"], iter("*xsD^v")
-    at_qf = {"all_evaluations": [e for e in ch.get("all_evaluations", []) if e["length"] == DEFAULT_LENGTH]}
+    at_qf = {"all_evaluations": [e for e in ch.get("all_evaluations", []) if e["length"] == qf]}
     for label, y in chosen_points(at_qf) if ch["step"] is not None else []:
         b.plot([ch["step"]], [y], next(marks, "o"), ms=10, label=label)
     for noise, pts in by_length(ch).items():
@@ -138,7 +141,7 @@ def plot(rec: dict[str, Any], path: Path) -> None:
     b.set_ylim(-0.05, 1.05)
     b.set_xlabel("optimiser step")
     b.set_ylabel("success rate, task 57")
-    b.set_title(f"base success by snapshot and noise (L = {DEFAULT_LENGTH})")
+    b.set_title(f"base success by snapshot and noise (L = {qf})")
     b.grid(alpha=0.3)
     b.legend(fontsize=8)
     fig.tight_layout()

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import compare, dispatch, fmt, print_progress, run_plan, seed_summary, write_json
+from benchmarks.study import compare, dispatch, fmt, minutes_since, print_progress, run_plan, seed_summary, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "vla_runs"
@@ -199,6 +199,8 @@ def selected(args) -> list[Run]:
 def under_way(run: Run, work: Path) -> dict[str, Any] | None:
     """``status`` of a run folder in ``work``: env steps of its newest checkpoint and that checkpoint's
     sampled / mode success, or, before its first checkpoint, how long ago it started (None: no folder)."""
+    from lerobot.utils.constants import TRAINING_STATE_DIR
+
     from tarc_vla.training.checkpoint import TRAIN_CONFIG, TRAINER_STATE, latest_checkpoint
 
     folder = work / run.name
@@ -207,8 +209,8 @@ def under_way(run: Run, work: Path) -> dict[str, Any] | None:
         started = folder / TRAIN_CONFIG  # the trainer writes it as it starts
         return None if not started.is_file() else {
             "env_steps": 0, "minutes_since_checkpoint": None,
-            "detail": f"started {(time.time() - started.stat().st_mtime) / 60:.0f} min ago, no checkpoint yet"}
-    state = json.loads((ckpt / "training_state" / TRAINER_STATE).read_text())
+            "detail": f"started {minutes_since(started):.0f} min ago, no checkpoint yet"}
+    state = json.loads((ckpt / TRAINING_STATE_DIR / TRAINER_STATE).read_text())
     ev = ckpt / "eval_info.json"
     if ev.is_file():
         e = json.loads(ev.read_text())
@@ -217,7 +219,7 @@ def under_way(run: Run, work: Path) -> dict[str, Any] | None:
     else:
         detail = "checkpoint not yet evaluated"
     return {"env_steps": int(state["env_steps"]), "detail": detail,
-            "minutes_since_checkpoint": (time.time() - ckpt.stat().st_mtime) / 60}
+            "minutes_since_checkpoint": minutes_since(ckpt)}
 
 
 def run_all(args) -> None:
