@@ -7,7 +7,7 @@ Reads what the commands wrote (``DEMOS/demos_summary.json`` from ``tarc-vla demo
 ``base_eval.json`` from ``tarc-vla base-eval``) and writes ``benchmarks/results/vla_base.json``
 (no local paths) and ``vla_base.png``: the flow-matching loss over training, the success of each
 evaluated snapshot with i.i.d. noise, the chosen one under each noise it was evaluated with, and its
-success against the chunk length L (``tarc-vla base-eval --length L --out BASE/base_eval_<noise>_L<L>.json``).
+success against the chunk length L (``tarc-vla base-eval --length L`` writes ``BASE/base_eval_<noise>[_std<S>]_L<L>.json``).
 """
 
 from __future__ import annotations

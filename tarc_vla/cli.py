@@ -112,7 +112,7 @@ def _parser() -> argparse.ArgumentParser:
     add_flags(be, BaseEvalConfig, "base_eval.")
     be.add_argument("--device", default="auto", help="torch device: auto (cuda if available), cpu, cuda ...")
     be.add_argument("--out", default=None, help="JSON file for the result (default for a folder: <base>/base_eval.json "
-                    "with iid noise, else <base>/base_eval_<noise>[_std<S>].json)")
+                    "with iid noise at the default --length, else <base>/base_eval_<noise>[_std<S>][_L<length>].json)")
     be.add_argument("--no-progress", action="store_true", help="no progress bars")
 
     from tarc_vla.base.demos import add_demos_parser
@@ -232,9 +232,7 @@ def _base_eval(args) -> int:
     if args.out is not None:
         out = Path(args.out).expanduser()
     else:
-        std = f"_std{cfg.noise_std:g}" if cfg.noise.startswith("tanh") and cfg.noise_std != 1.0 else ""
-        name = "base_eval.json" if cfg.noise == "iid" else f"base_eval_{cfg.noise}{std}.json"
-        out = base / name if base.is_dir() else None
+        out = base / cfg.file_name if base.is_dir() else None
     run_base_eval(args.base, cfg, args.device, out, not args.no_progress)
     return 0
 

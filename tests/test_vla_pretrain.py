@@ -219,7 +219,8 @@ def test_snapshots_load_as_bases_and_base_eval_measures_each_seed(dataset, tmp_p
     base = out / "snapshots" / "000002"
     assert main(["base-eval", "--base", str(base), "--episodes", "1", "--seeds", "0,1", "--length", "50",
                  "--no-progress"]) == 0
-    ev = json.loads((base / "base_eval.json").read_text())
+    assert not (base / "base_eval.json").exists()  # that name is the default L's: another L has its own file
+    ev = json.loads((base / "base_eval_iid_L50.json").read_text())
     assert ev["seeds"] == [0, 1] and set(ev["per_seed"]) == {"0", "1"}
     assert [r["episodes"] for r in ev["runs"]] == [1, 1]
     assert all(r["per_episode"][0]["init_state"] == 0 for r in ev["runs"])  # same episode set, other noise
@@ -228,10 +229,21 @@ def test_snapshots_load_as_bases_and_base_eval_measures_each_seed(dataset, tmp_p
     # all-zero noise: deterministic, so two noise seeds give the same episode; its own default file
     assert main(["base-eval", "--base", str(base), "--episodes", "1", "--seeds", "0,1", "--length", "50",
                  "--noise", "zero", "--no-progress"]) == 0
-    z = json.loads((base / "base_eval_zero.json").read_text())
+    z = json.loads((base / "base_eval_zero_L50.json").read_text())
     assert z["noise"].startswith("all-zero")
     assert z["runs"][0]["per_episode"] == z["runs"][1]["per_episode"]
-    assert json.loads((base / "base_eval.json").read_text()) == ev  # the i.i.d. result is kept
+    assert json.loads((base / "base_eval_iid_L50.json").read_text()) == ev  # the i.i.d. result is kept
+
+
+def test_base_eval_names_its_file_by_noise_spread_and_chunk_length():
+    from tarc_vla.base.base_eval import BaseEvalConfig
+
+    names = [BaseEvalConfig(**kw).file_name for kw in (
+        {}, {"length": 50}, {"noise": "zero"}, {"noise": "zero", "length": 32},
+        {"noise": "tanh-tiled", "noise_std": 0.5}, {"noise": "tanh-tiled", "noise_std": 0.5, "length": 40})]
+    assert names == ["base_eval.json", "base_eval_iid_L50.json", "base_eval_zero.json", "base_eval_zero_L32.json",
+                     "base_eval_tanh-tiled_std0.5.json", "base_eval_tanh-tiled_std0.5_L40.json"]
+    assert len(set(names)) == len(names)  # no evaluation overwrites another's
 
 
 @pytest.mark.parametrize("argv, message", [

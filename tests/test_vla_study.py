@@ -283,11 +283,16 @@ def test_base_provenance_reads_what_the_commands_wrote(tmp_path, monkeypatch):
     (run / "base_eval_zero_L27.json").write_text(json.dumps({
         "success_rate": 0.5, "success_rate_ci": [None, None], "per_seed": {"0": 0.5}, "episodes_per_seed": 10,
         "length": 27, "noise": "zero"}))
+    (run / "base_eval_iid_L40.json").write_text(json.dumps({  # `tarc-vla base-eval --length 40`'s default name
+        "success_rate": 0.2, "success_rate_ci": [None, None], "per_seed": {"0": 0.2}, "episodes_per_seed": 10,
+        "length": 40, "noise": "iid N(0,1) [50, 32] per query"}))
     chosen = vla_base.collect(demos, run, run)["chosen"]
-    assert vla_base.chosen_points(chosen) == [("chosen, tanh-tiled, std 0.5 noise, L = 20 (3 seeds): 0.10", 0.1),
+    assert vla_base.chosen_points(chosen) == [("chosen, i.i.d. noise, L = 40 (1 seed): 0.20", 0.2),
+                                              ("chosen, tanh-tiled, std 0.5 noise, L = 20 (3 seeds): 0.10", 0.1),
                                               ("chosen, zero noise, L = 20 (3 seeds): 0.30", 0.3),
                                               ("chosen, zero noise, L = 27 (1 seed): 0.50", 0.5)]
-    assert vla_base.by_length(chosen) == {"tanh-tiled, std 0.5": [(20, 0.1)], "zero": [(20, 0.3), (27, 0.5)]}
+    assert vla_base.by_length(chosen) == {"i.i.d.": [(40, 0.2)], "tanh-tiled, std 0.5": [(20, 0.1)],
+                                          "zero": [(20, 0.3), (27, 0.5)]}
 
 
 def test_reference_lines_come_from_the_base_provenance_when_it_names_this_base(results):

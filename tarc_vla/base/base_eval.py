@@ -67,6 +67,15 @@ class BaseEvalConfig:
             raise ValueError("--seeds needs at least one seed, e.g. 0,1,2")
         self.seeds = [int(s) for s in self.seeds]
 
+    @property
+    def file_name(self) -> str:
+        """Where ``tarc-vla base-eval`` writes this evaluation in a base folder by default, one file per
+        noise, spread and chunk length: ``base_eval.json`` (i.i.d., the default L), else
+        ``base_eval_<noise>[_std<S>][_L<L>].json`` (``_L<L>`` where L is not the default)."""
+        std = f"_std{self.noise_std:g}" if self.noise.startswith("tanh") and self.noise_std != 1.0 else ""
+        length = "" if self.length == BaseEvalConfig.length else f"_L{self.length}"
+        return "base_eval.json" if self.noise == "iid" and not length else f"base_eval_{self.noise}{std}{length}.json"
+
 
 @torch.no_grad()
 def evaluate_base(backbone, cfg: BaseEvalConfig, seed: int, progress: bool = True) -> dict:
