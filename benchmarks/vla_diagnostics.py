@@ -23,7 +23,10 @@ TensorBoard log its trainer wrote in the study's work folder, and reports per ru
   0.999): a critic above it pushes the actor towards short holds whatever c is (:func:`hold_gain`);
 * for TARC runs, the trained critic itself (:func:`critic_by_length`): at the last decisions in the
   final checkpoint's replay, Q with the chunk length set to each L in [l_min, l_max] and the steering
-  noise as taken, and the L the actor picks there.
+  noise as taken, and the L the actor picks there;
+* for every run, how far apart its critic's members are at those decisions (:func:`critic_spread`):
+  how much lower the TD targets would be under each ensemble reduction (a random pair's min, mean -
+  std, min of all) than under the mean, to set beside the overestimation.
 
 Writes ``results/vla_diagnostics.json``, ``.md`` (a table per run) and ``.png``. The work folder is not
 committed, so this runs where the study ran; a run whose log is not in this work folder keeps the row it was
@@ -94,6 +97,23 @@ def monte_carlo_value(episodes: list[tuple[bool, int, float]], gamma: float, cos
     return float(np.mean(values)) if values else float("nan")
 
 
+def _final_decisions(run_dir: Path, states: int):
+    """The final checkpoint's policy and its replay's last ``states`` decisions ``(obs, actions)``, or None
+    for a run without a checkpoint."""
+    from safetensors.torch import load_file
+
+    from tarc_vla.policy.modeling_tarc import TarcPolicy
+    from tarc_vla.training.checkpoint import latest_checkpoint
+
+    ck = latest_checkpoint(run_dir)
+    if ck is None:
+        return None
+    policy = TarcPolicy.from_pretrained(str(ck / "pretrained_model"), local_files_only=True).eval()
+    rb = load_file(str(ck / "training_state" / "replay.safetensors"))
+    obs = {k[len("obs."):]: v[-states:] for k, v in rb.items() if k.startswith("obs.")}
+    return policy, obs, rb["action"][-states:]
+
+
 def critic_by_length(run_dir: Path, states: int = 512, step: int = 5) -> dict[str, Any] | None:
     """The final checkpoint's critic against L (mean over the replay's last ``states`` decisions).
 
@@ -102,21 +122,14 @@ def critic_by_length(run_dir: Path, states: int = 512, step: int = 5) -> dict[st
     the same states, or None for a fixed-L run or a run without a checkpoint.
     """
     import torch
-    from safetensors.torch import load_file
 
-    from tarc_vla.policy.modeling_tarc import TarcPolicy, length_to_unit
-    from tarc_vla.training.checkpoint import latest_checkpoint
+    from tarc_vla.policy.modeling_tarc import length_to_unit
 
-    ck = latest_checkpoint(run_dir)
-    if ck is None:
+    final = _final_decisions(run_dir, states)
+    if final is None or not final[0].config.adaptive:
         return None
-    policy = TarcPolicy.from_pretrained(str(ck / "pretrained_model"), local_files_only=True).eval()
+    policy, obs, actions = final
     cfg = policy.config
-    if not cfg.adaptive:
-        return None
-    rb = load_file(str(ck / "training_state" / "replay.safetensors"))
-    obs = {k[len("obs."):]: v[-states:] for k, v in rb.items() if k.startswith("obs.")}
-    actions = rb["action"][-states:]
     lengths = sorted({*range(cfg.l_min, cfg.l_max + 1, step), cfg.l_max})
     q = []
     with torch.no_grad():
@@ -127,6 +140,37 @@ def critic_by_length(run_dir: Path, states: int = 512, step: int = 5) -> dict[st
         actor_l = float(policy.decide(obs).lengths.float().mean())
     return {"states": int(actions.shape[0]), "lengths": lengths, "q": q,
             "argmax_length": lengths[max(range(len(q)), key=q.__getitem__)], "actor_length_mean": actor_l}
+
+
+def ensemble_shifts(qs, lcb_k: float = 1.0) -> dict[str, float]:
+    """How far each Q-ensemble reduction sits below the members' mean, from the members' values ``qs``
+    ``[E, B]`` (averaged over the B states): ``pair`` the expected min of a random pair (over all pairs),
+    ``lcb`` the mean minus ``lcb_k`` std, ``min`` the min of all; with the members' std. A
+    pessimistic reduction can only remove an overestimation about as large as these."""
+    import itertools
+
+    import torch
+
+    qs = torch.as_tensor(qs, dtype=torch.float64)
+    mean = qs.mean(0)
+    pairs = torch.stack([torch.minimum(qs[i], qs[j]) for i, j in itertools.combinations(range(qs.shape[0]), 2)])
+    std = qs.std(0)
+    return {"members": int(qs.shape[0]), "std": float(std.mean()), "pair": float((pairs.mean(0) - mean).mean()),
+            "lcb": float(-lcb_k * std.mean()), "min": float((qs.min(0).values - mean).mean())}
+
+
+def critic_spread(run_dir: Path, states: int = 512) -> dict[str, Any] | None:
+    """The final checkpoint's critic members at the replay's last ``states`` decisions, as taken
+    (:func:`ensemble_shifts`), or None for a run without a checkpoint."""
+    import torch
+
+    final = _final_decisions(run_dir, states)
+    if final is None:
+        return None
+    policy, obs, actions = final
+    with torch.no_grad():
+        qs = policy.critic(obs, actions)
+    return {"states": int(actions.shape[0]), **ensemble_shifts(qs)}
 
 
 def _scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
@@ -175,7 +219,7 @@ def run_diagnostics(rec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
         "q_break_even": -1.0 / (1.0 - cfg["sac"]["gamma"]) if reward == "step" else None,
         "hold_gain_final": hold_gain(cfg["sac"]["gamma"], round(final_l), cost, q) if reward == "step" else None,
         "alpha_init": cfg["sac"].get("init_temperature"), "alpha_final": _tail(sc.get("sac/alpha", [])), "entropy_final": _tail(sc.get("sac/entropy", [])),
-        "critic_by_length": critic_by_length(run_dir),
+        "critic_by_length": critic_by_length(run_dir), "critic_spread": critic_spread(run_dir),
         "reward": reward, "cost_final": cost,
         "curves": {"q": sc.get("sac/q", []), "success": sc.get("train/success", []),
                    "chunk_length": sc.get("train/chunk_length_mean", [])},
@@ -237,6 +281,13 @@ def _write_note(runs: list[dict[str, Any]]) -> None:
                          f"({r['q_monte_carlo']:.3g}) by {gap / abs(r['failure_value']):.0%} of the never-succeeding value, "
                          f"with {r['train_successes']} successes in {r['train_episodes']} training episodes: overestimation "
                          "(the ensemble's reduction decides how much of it reaches the TD targets).")
+            spread = r.get("critic_spread")
+            if spread and abs(spread["min"]) < 0.1 * gap:
+                lines.append(f"  Its {spread['members']} critics agree at the last replayed decisions (std "
+                             f"{spread['std']:.2g}; their min is {-spread['min']:.2g} below their mean, lcb "
+                             f"{-spread['lcb']:.2g}, a random pair's min {-spread['pair']:.2g}): a more pessimistic "
+                             f"reduction would lower the TD targets by less than a tenth of the gap ({gap:.2g}). The "
+                             "members share the overestimation; it is not their disagreement.")
         else:
             lines.append(f"- **{r['name']}**: Q ({r['q_final']:.3g}) is within 25% of the never-succeeding value of the "
                          f"returns that followed ({r['q_monte_carlo']:.3g}).")

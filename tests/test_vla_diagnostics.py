@@ -46,6 +46,19 @@ def test_the_return_after_each_decision_of_a_success():
     assert both == pytest.approx((3 * (-2 - g**20) / 3 + 20 * fail) / 23) and fail < both
 
 
+def test_ensemble_shifts_are_each_reductions_distance_below_the_mean():
+    import torch
+
+    qs = torch.tensor([[0.0, 1.0], [1.0, 1.0], [2.0, 4.0]])  # 3 members, 2 states
+    sh = vla_diagnostics.ensemble_shifts(qs, lcb_k=2.0)
+    # state 0: mean 1, pairs' mins 0, 0, 1; state 1: mean 2, pairs' mins 1, 1, 1
+    assert sh["members"] == 3 and sh["pair"] == pytest.approx(((1 / 3 - 1) + (1 - 2)) / 2)
+    assert sh["min"] == pytest.approx(((0 - 1) + (1 - 2)) / 2)
+    std = (1.0 + float(torch.tensor([1.0, 1.0, 4.0]).std())) / 2
+    assert sh["std"] == pytest.approx(std) and sh["lcb"] == pytest.approx(-2 * std)
+    assert sh["min"] <= sh["pair"] <= 0 and vla_diagnostics.ensemble_shifts(torch.ones(10, 4))["min"] == 0
+
+
 def _write_log(run_dir, episodes, q, alpha=None, entropy=None):
     """A trainer's TensorBoard log: one (success, mean chunk length) per training episode (100 steps if it
     succeeded, else the 400-step cap) and the SAC scalars every 25 env steps."""
@@ -96,6 +109,23 @@ def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     assert f"| TARC-c20_s0 | 0 | 7 | 2 | {r['q_final']:.3g} | {r['q_monte_carlo']:.3g} |" in md
     gap = (r["q_final"] - r["q_monte_carlo"]) / abs(fixed)
     assert ("overestimation" in md) == (gap > 0.25) and "temperature fell" not in md  # no initial temperature logged
+    assert r["critic_spread"] is None and "critics agree" not in md  # no checkpoint: the members were not read
+
+
+def test_the_note_says_when_the_critics_members_share_the_overestimation(tmp_path, monkeypatch):
+    monkeypatch.setattr(vla_diagnostics, "RESULTS", tmp_path / "results")
+    monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
+    rec = {"name": "DSRL-QF20_s0", "method": "DSRL QF=20", "seed": 0, "train": {"final_cost": 0.0},
+           "config": {"dsrl": True, "reward_units": "success", "policy": {"fixed_length": 20}, "sac": {"gamma": 0.999}}}
+    vla_study.write_json(tmp_path / "runs" / "DSRL-QF20_s0.json", rec)
+    _write_log(tmp_path / "work" / "DSRL-QF20_s0", [(0, 20)] * 4, [-0.3] * 30)  # Q 0.7 above never succeeding (-1)
+    spread = {"states": 8, "members": 10, "std": 0.2, "pair": -0.1, "lcb": -0.2, "min": -0.3}
+    monkeypatch.setattr(vla_diagnostics, "critic_spread", lambda run_dir: spread)
+    md_of = lambda: (vla_diagnostics.diagnose(tmp_path / "work"), (tmp_path / "results" / "vla_diagnostics.md").read_text())[1]
+    assert "overestimation" in md_of() and "critics agree" not in md_of()  # a min 0.3 below: pessimism could act
+    spread.update(std=0.004, pair=-0.002, lcb=-0.004, min=-0.01)
+    md = md_of()
+    assert "Its 10 critics agree" in md and "their min is 0.01 below their mean" in md
 
 
 def test_without_logs_it_says_where_to_run(tmp_path, monkeypatch, capsys):

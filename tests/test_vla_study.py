@@ -242,6 +242,8 @@ def test_run_trains_one_run_on_ray_records_it_and_skips_it_next_time(results, tm
     assert cb["lengths"] == list(range(5, 51, 5)) and len(cb["q"]) == 10 and cb["states"] == rec["train"]["decisions"]
     assert cb["argmax_length"] in cb["lengths"] and 5 <= cb["actor_length_mean"] <= 50
     assert d["q_final"] < 0 and (results / "vla_diagnostics.png").is_file()
+    cs = d["critic_spread"]  # the same decisions, the critic's members as taken
+    assert cs["members"] == 10 and cs["states"] == cb["states"] and cs["min"] <= cs["pair"] <= 0 <= cs["std"]
 
 
 def test_base_provenance_reads_what_the_commands_wrote(tmp_path, monkeypatch):
