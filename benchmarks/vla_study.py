@@ -49,7 +49,6 @@ METHODS: tuple[tuple[str, str, dict[str, Any]], ...] = (
 )
 PROBES: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("DSRL QF=20, critic mean", "DSRL-QF20-mean", dict(dsrl=True, qf=20, sac=dict(critic_reduction="mean"))),
-    ("DSRL QF=20, critic lcb", "DSRL-QF20-lcb", dict(dsrl=True, qf=20, sac=dict(critic_reduction="lcb"))),
     ("TARC c=20, own length network", "TARC-c20-ownlength", dict(cost=20.0, policy=dict(separate_length_net=True))),
 )
 """Targeted seed-0 runs against the baseline's seed 0, reported apart from the tables: the critic's
@@ -57,7 +56,9 @@ pessimism. Every method's TD target takes the min of a random pair of its 10 cri
 SAC's default, chosen on these runs: the pair's seed 0 reached 0.40 sampled success at 40k env steps where
 the mean's stayed at the base's 0.10). ``mean`` is DSRL's average of the 10, whose Q ran far above the
 returns the policy got at 20 updates per decision and a sparse success (``benchmarks.vla_diagnostics``);
-``lcb`` the mean minus one std. And the actor's shape: TARC with the chunk-length head on its own network
+no ``lcb`` (mean minus one std) run: ``benchmarks.vla_diagnostics`` reads the trained members at the last replayed
+decisions, and they agree far too closely (std about 0.005 in success units, against an overestimation near 0.5)
+for any reduction of them to correct what they share. And the actor's shape: TARC with the chunk-length head on its own network
 (``--separate-length-net``), which on the RC car lifted TARC-4 and TARC-5 to their fixed rates' reward."""
 PROBE_NOTE = ("Each against the baseline's seed 0 at the same checkpoints (same seed, same evaluation episodes); "
               "one seed each: a lead to follow with more seeds, not a result.")

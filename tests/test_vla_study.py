@@ -66,8 +66,7 @@ def test_plan_starts_every_method_before_the_next_seed():
     modes = {r.method: r.mode for r in runs}
     assert modes["DSRL QF=20"] == {"dsrl": True, "qf": 20} and modes["TARC K=0.03"] == {"budget": 0.03}
     probes = [r for r in runs if r.probe]  # the targeted runs come last, seed 0 only, and not without seed 0
-    assert runs[-len(probes):] == probes and [r.name for r in probes] == ["DSRL-QF20-mean_s0", "DSRL-QF20-lcb_s0",
-                                                                   "TARC-c20-ownlength_s0"]
+    assert runs[-len(probes):] == probes and [r.name for r in probes] == ["DSRL-QF20-mean_s0", "TARC-c20-ownlength_s0"]
     assert not any(r.probe for r in vla_study.plan([1, 2]))
 
 
