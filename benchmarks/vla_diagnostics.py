@@ -20,7 +20,8 @@ TensorBoard log its trainer wrote in the study's work folder, and reports per ru
   yet tell states apart, ``Q(s, L) = -sum_{j<L} gamma^j - c + gamma^L V`` gives
   ``Q(s, L + 1) - Q(s, L) = gamma^L (-1 - (1 - gamma) V)``, so one more held step costs more than it
   saves in bootstrapped query costs until ``V`` is below ``-1 / (1 - gamma)`` (-1000 at gamma =
-  0.999): a critic above it pushes the actor towards short holds whatever c is (:func:`hold_gain`);
+  0.999; -1, failing forever, in success units): a critic above it pushes the actor towards short holds
+  whatever c is (:func:`hold_gain`; both reported in the critic's units);
 * for TARC runs, the trained critic itself (:func:`critic_by_length`): at the last decisions in the
   final checkpoint's replay, Q with the chunk length set to each L in [l_min, l_max] and the steering
   noise as taken, and the L the actor picks there;
@@ -216,8 +217,10 @@ def run_diagnostics(rec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
         "train_chunk_length_first_episodes": float(np.mean(lengths[:5])) if lengths else float("nan"),
         "train_chunk_length_last_episodes": final_l,
         "q_final": q, "failure_value": fixed, "q_fraction": q / fixed, "q_monte_carlo": mc,
-        "q_break_even": -1.0 / (1.0 - cfg["sac"]["gamma"]) if reward == "step" else None,
-        "hold_gain_final": hold_gain(cfg["sac"]["gamma"], round(final_l), cost, q) if reward == "step" else None,
+        # both in the critic's units: the formulas are in the env's, so Q is unscaled first and the results scaled
+        "q_break_even": scale * -1.0 / (1.0 - cfg["sac"]["gamma"]) if reward == "step" else None,
+        "hold_gain_final": (scale * hold_gain(cfg["sac"]["gamma"], round(final_l), cost, q / scale)
+                            if reward == "step" else None),
         "alpha_init": cfg["sac"].get("init_temperature"), "alpha_final": _tail(sc.get("sac/alpha", [])), "entropy_final": _tail(sc.get("sac/entropy", [])),
         "critic_by_length": critic_by_length(run_dir), "critic_spread": critic_spread(run_dir),
         "reward": reward, "cost_final": cost,
@@ -362,12 +365,12 @@ def main(argv: list[str] | None = None) -> None:
               f"alpha {d['alpha_final']['mean']:.2g}, entropy {d['entropy_final']['mean']:.1f}")
     for r in (r for r in out["runs"] if r["critic_by_length"]):
         cb = r["critic_by_length"]
-        print(f"  {r['name']}: final critic Q at L = {cb['lengths'][0]}..{cb['lengths'][-1]}: {cb['q'][0]:.1f}..{cb['q'][-1]:.1f} "
+        print(f"  {r['name']}: final critic Q at L = {cb['lengths'][0]}..{cb['lengths'][-1]}: {cb['q'][0]:.4g}..{cb['q'][-1]:.4g} "
               f"(best L {cb['argmax_length']}), actor's L there {cb['actor_length_mean']:.1f}")
     for r in (r for r in out["runs"] if r["q_break_even"] is not None):
         side = "below (long holds pay)" if r["q_final"] < r["q_break_even"] else "above (short holds look cheaper)"
-        print(f"  {r['name']}: Q {r['q_final']:.0f}, {side} the break-even {r['q_break_even']:.0f}; "
-              f"Q(L+1) - Q(L) at L = {r['train_chunk_length_last_episodes']:.0f}: {r['hold_gain_final']:+.2f}")
+        print(f"  {r['name']}: Q {r['q_final']:.3g}, {side} the break-even {r['q_break_even']:.3g}; "
+              f"Q(L+1) - Q(L) at L = {r['train_chunk_length_last_episodes']:.0f}: {r['hold_gain_final']:+.2g}")
 
 
 if __name__ == "__main__":

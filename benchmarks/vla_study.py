@@ -618,11 +618,15 @@ def _write_note(s: dict[str, Any], targeted: list[str] = ()) -> None:
             f"L in [{st['l_min']}, {st['l_max']}]; SAC UTD {st['sac']['utd']}, batch {st['sac']['batch_size']}, "
             f"warm-up {st['sac']['warmup']} decisions, gamma {st['sac']['gamma']}.", "",
             "## Final checkpoints", "",
-            "| method | seeds | success | success, mean of all checkpoints | pi0 calls / episode | queries / 100 steps | L mean | L std within episode | L min-max | episode length |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "Success with sampled actions (DSRL's evaluation) and with the actor's mode, each beside the unsteered base "
+            "under the same noise (L = 20; n/a where the run's record lacks it).", "",
+            "| method | seeds | success, sampled | base, same noise | success, mode | base, zero noise | success, mean of all "
+            "checkpoints | pi0 calls / episode | queries / 100 steps | L mean | L std within episode | L min-max | episode length |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for m in s["methods"]:
         t = s["table"][m]
-        out.append(f"| {m} | {len(t['success_rate']['seeds'])} | {_cell(t, 'success_rate')} | "
+        optional = " | ".join(_cell(t, k) if k in t else "n/a" for k in ("base_same_noise", "success_rate_mode", "base_same_noise_mode"))
+        out.append(f"| {m} | {len(t['success_rate']['seeds'])} | {_cell(t, 'success_rate')} | {optional} | "
                    f"{_cell(t, 'success_rate_all_checkpoints')} | {_cell(t, 'pi0_calls_per_episode', 1)} | "
                    f"{_cell(t, 'queries_per_100_steps')} | {_cell(t, 'chunk_length_mean', 1)} | "
                    f"{_cell(t, 'chunk_length_within_episode_std', 1)} | {t['chunk_length_min']['mean']:.0f}-"

@@ -112,6 +112,22 @@ def test_diagnostics_read_the_trainers_log(tmp_path, monkeypatch):
     assert r["critic_spread"] is None and "critics agree" not in md  # no checkpoint: the members were not read
 
 
+def test_the_break_even_and_the_hold_gain_are_in_the_critics_units(tmp_path, monkeypatch):
+    """In success units (s = 1 - gamma for TARC's per-step reward) the break-even is -1, failing forever, and
+    the hold gain is the env-unit formula at Q / s, scaled back by s."""
+    monkeypatch.setattr(vla_diagnostics, "RESULTS", tmp_path / "results")
+    monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")
+    rec = {"name": "TARC-c20_s0", "method": "TARC c=20", "seed": 0, "train": {"final_cost": 20.0},
+           "config": {"dsrl": False, "reward_units": "success", "policy": {"fixed_length": None}, "sac": {"gamma": 0.999}}}
+    vla_study.write_json(tmp_path / "runs" / "TARC-c20_s0.json", rec)
+    _write_log(tmp_path / "work" / "TARC-c20_s0", [(0, 30)] * 5, [-0.6] * 30)
+    r, = vla_diagnostics.diagnose(tmp_path / "work")["runs"]
+    s = 1 - 0.999
+    assert r["q_break_even"] == pytest.approx(-1.0)
+    assert r["hold_gain_final"] == pytest.approx(s * vla_diagnostics.hold_gain(0.999, 30, 20.0, -0.6 / s))
+    assert r["hold_gain_final"] == pytest.approx(s * 0.999**30 * (-1 + 0.6))  # above -1: one more held step costs
+
+
 def test_the_note_says_when_the_critics_members_share_the_overestimation(tmp_path, monkeypatch):
     monkeypatch.setattr(vla_diagnostics, "RESULTS", tmp_path / "results")
     monkeypatch.setattr(vla_diagnostics, "RUNS", tmp_path / "runs")

@@ -330,6 +330,10 @@ def test_both_evaluations_and_the_base_under_the_same_noise_reach_the_table(resu
     assert q20["base_same_noise"]["seeds"] == pytest.approx([0.2, 0.2])
     assert q20["base_same_noise_mode"]["seeds"] == pytest.approx([0.45, 0.45])
     assert "success_rate_mode" not in t["DSRL QF=32"]
+    rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in (results / "vla_study.md").read_text().splitlines()
+            if line.startswith("| DSRL QF=")}
+    assert [c.split(" [")[0] for c in rows["DSRL QF=20"][2:6]] == ["0.45", "0.20", "0.60", "0.45"]  # sampled, base, mode, base
+    assert rows["DSRL QF=32"][3:6] == ["n/a"] * 3
 
 
 def test_the_base_is_read_under_the_actors_initial_std(results):
