@@ -53,8 +53,8 @@ PROBES: tuple[tuple[str, str, dict[str, Any]], ...] = (
 )
 """Targeted seed-0 runs against the baseline's seed 0, reported apart from the tables: the critic's
 pessimism. Every method's TD target takes the min of a random pair of its 10 critics (REDQ; the steering
-SAC's default, chosen on these runs: the pair's seed 0 reached 0.40 sampled success at 40k env steps where
-the mean's stayed at the base's 0.10). ``mean`` is DSRL's average of the 10, whose Q ran far above the
+SAC's default, chosen on these runs: the pair's first seed-0 run reached 0.40 sampled success at 40k env steps
+where the mean's stayed at the base's 0.10; its rerun, the committed record, had 0.10 at 40k and 0.20 at 50k). ``mean`` is DSRL's average of the 10, whose Q ran far above the
 returns the policy got at 20 updates per decision and a sparse success (``benchmarks.vla_diagnostics``);
 no ``lcb`` (mean minus one std) run: ``benchmarks.vla_diagnostics`` reads the trained members at the last replayed
 decisions, and they agree far too closely (std about 0.005 in success units, against an overestimation near 0.5)
