@@ -300,12 +300,15 @@ def probe_lines(probes: list[dict[str, Any]], baseline: dict[str, Any] | None) -
 
 def episode_metrics(ev: dict[str, Any]) -> dict[str, float]:
     """One checkpoint's numbers: success, pi0 calls per episode, queries per 100 env steps, chunk length
-    over all decisions and its spread within episodes (mean of the per-episode std and range)."""
+    over all decisions, its spread within episodes (mean of the per-episode std and range), and L at each
+    episode's first decision against its later ones (where in the episode the long chunks go)."""
     import numpy as np
 
     eps = ev["per_episode"]
     within_std = [float(np.std(e["chunk_lengths"])) for e in eps if e["chunk_lengths"]]
     within_range = [float(np.ptp(e["chunk_lengths"])) for e in eps if e["chunk_lengths"]]
+    first = [e["chunk_lengths"][0] for e in eps if e["chunk_lengths"]]
+    later = [length for e in eps for length in e["chunk_lengths"][1:]]
     steps = sum(e["env_steps"] for e in eps)
     return {"success_rate": ev["success_rate"], "pi0_calls_per_episode": ev["pi0_calls_per_episode"],
             "queries_per_100_steps": 100.0 * sum(e["pi0_calls"] for e in eps) / max(steps, 1),
@@ -313,6 +316,8 @@ def episode_metrics(ev: dict[str, Any]) -> dict[str, float]:
             "chunk_length_min": ev["chunk_length"]["min"], "chunk_length_max": ev["chunk_length"]["max"],
             "chunk_length_within_episode_std": float(np.mean(within_std)) if within_std else 0.0,
             "chunk_length_within_episode_range": float(np.mean(within_range)) if within_range else 0.0,
+            "chunk_length_first_decision": float(np.mean(first)) if first else math.nan,
+            "chunk_length_later_decisions": float(np.mean(later)) if later else math.nan,
             "episode_length": ev["episode_length"]["mean"]}
 
 
@@ -363,7 +368,8 @@ def over_training(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 METRICS = ("success_rate", "success_rate_all_checkpoints", "pi0_calls_per_episode", "queries_per_100_steps", "chunk_length_mean",
            "chunk_length_std", "chunk_length_min", "chunk_length_max", "chunk_length_within_episode_std",
-           "chunk_length_within_episode_range", "episode_length")
+           "chunk_length_within_episode_range", "chunk_length_first_decision", "chunk_length_later_decisions",
+           "episode_length")
 OPTIONAL_METRICS = ("success_rate_mode", "base_same_noise", "base_same_noise_mode")
 """In the table of a method when all its runs have them: the deterministic (mode) evaluation's success and
 the base's success under the noise of the sampled / the mode evaluation (``tarc-vla base-eval --noise``)."""
@@ -592,7 +598,9 @@ def _reading(s: dict[str, Any]) -> list[str]:
             lines.append(f"- **{m}, L within episodes**: mean {t['chunk_length_mean']['mean']:.1f}, std within an episode "
                          f"{t['chunk_length_within_episode_std']['mean']:.1f}, range within an episode "
                          f"{t['chunk_length_within_episode_range']['mean']:.1f} (min {t['chunk_length_min']['mean']:.0f}, "
-                         f"max {t['chunk_length_max']['mean']:.0f}; see vla_chunk_length.png).")
+                         f"max {t['chunk_length_max']['mean']:.0f}); L at an episode's first decision "
+                         f"{t['chunk_length_first_decision']['mean']:.1f}, at its later ones "
+                         f"{t['chunk_length_later_decisions']['mean']:.1f} (see vla_chunk_length.png).")
     return lines
 
 

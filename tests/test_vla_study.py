@@ -92,6 +92,8 @@ def test_episode_metrics_measure_spread_within_episodes():
     m = vla_study.episode_metrics(ev)
     assert m["chunk_length_within_episode_std"] == pytest.approx((np.std([10, 20, 30]) + 0.0) / 2)
     assert m["chunk_length_within_episode_range"] == pytest.approx(10.0)
+    assert m["chunk_length_first_decision"] == pytest.approx(25.0)  # 10 and 40
+    assert m["chunk_length_later_decisions"] == pytest.approx((20 + 30 + 40) / 3)
     assert m["queries_per_100_steps"] == pytest.approx(100 * 5 / (60 + 400))
     assert m["success_rate"] == 0.5 and m["pi0_calls_per_episode"] == 2.5
 
