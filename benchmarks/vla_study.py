@@ -353,15 +353,19 @@ CURVES = ("success_rate", "pi0_calls_per_episode", "chunk_length_mean")  # the m
 
 def over_training(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One method's checkpoints in order: env steps (mean over seeds) and, for success, pi0 calls per
-    episode and mean L, the mean, bootstrap CI and per-seed values (checkpoints all seeds have)."""
+    episode and mean L, the mean, bootstrap CI and per-seed values (checkpoints all seeds have); the
+    mode's success (``success_rate_mode``) where every seed's checkpoint was also evaluated that way."""
     import numpy as np
 
     rows = []
     for i in range(min(len(r["checkpoints"]) for r in runs)):
-        per = [episode_metrics(r["checkpoints"][i]) for r in runs]
-        row: dict[str, Any] = {"env_steps": float(np.mean([r["checkpoints"][i]["env_steps"] for r in runs]))}
+        cks = [r["checkpoints"][i] for r in runs]
+        per = [episode_metrics(c) for c in cks]
+        row: dict[str, Any] = {"env_steps": float(np.mean([c["env_steps"] for c in cks]))}
         for k in CURVES:
             row[k] = seed_summary([x[k] for x in per])
+        if all("deterministic_eval" in c for c in cks):
+            row["success_rate_mode"] = seed_summary([c["deterministic_eval"]["success_rate"] for c in cks])
         rows.append(row)
     return rows
 
@@ -488,6 +492,9 @@ def _plot_figure5(methods: list[str], s: dict[str, Any]) -> None:
             if seeds >= 2:
                 ax.fill_between(steps, [row[key]["ci"][0] for row in rows], [row[key]["ci"][1] for row in rows],
                                 color=colors[m], alpha=0.15)
+        mode = [(x, row["success_rate_mode"]["mean"]) for x, row in zip(steps, rows) if "success_rate_mode" in row]
+        if mode:
+            a.plot(*zip(*mode), "--", color=colors[m], lw=1, alpha=0.8, label=f"{m}, mode")
         t = s["table"][m]
         b.scatter(t["pi0_calls_per_episode"]["seeds"], t["success_rate"]["seeds"], color=colors[m], alpha=0.35, s=18)
         xe = np.abs(np.array(t["pi0_calls_per_episode"]["ci"]) - t["pi0_calls_per_episode"]["mean"])[:, None]
@@ -504,7 +511,7 @@ def _plot_figure5(methods: list[str], s: dict[str, Any]) -> None:
         ax.set_ylabel("success rate (10 rollouts)")
         ax.grid(alpha=0.3)
     a.set_xlabel("env steps")
-    a.set_title("(a) success over training (mean, 95% bootstrap CI over seeds)")
+    a.set_title("(a) success over training\n(sampled; dashed: mode; mean, 95% bootstrap CI over seeds)")
     b.set_xlabel("pi0 calls per episode (final checkpoint)")
     b.set_title("(b) success vs base-policy queries")
     c.set_xlabel("env steps")
@@ -641,7 +648,8 @@ def _write_note(s: dict[str, Any], targeted: list[str] = ()) -> None:
                    f"{t['chunk_length_max']['mean']:.0f} | {_cell(t, 'episode_length', 0)} |")
     out += ["", "Mean [95% bootstrap CI over seeds]; per-seed values in `vla_summary.json`.", "",
             "## Over training", "",
-            "Success / pi0 calls per episode / mean L at every checkpoint (mean over seeds).", "",
+            "Success sampled (mode, where evaluated) / pi0 calls per episode / mean L at every checkpoint (mean over "
+            "seeds).", "",
             "| env steps (mean) | " + " | ".join(s["methods"]) + " |", "|---|" + "---|" * len(s["methods"])]
     depth = max(len(rows) for rows in s["over_training"].values())
     for i in range(depth):
@@ -649,7 +657,8 @@ def _write_note(s: dict[str, Any], targeted: list[str] = ()) -> None:
         for m in s["methods"]:
             rows = s["over_training"][m]
             row = rows[i] if i < len(rows) else None
-            cells.append(f"{row['success_rate']['mean']:.2f} / {row['pi0_calls_per_episode']['mean']:.1f} / "
+            mode = f" ({row['success_rate_mode']['mean']:.2f})" if row and "success_rate_mode" in row else ""
+            cells.append(f"{row['success_rate']['mean']:.2f}{mode} / {row['pi0_calls_per_episode']['mean']:.1f} / "
                          f"{row['chunk_length_mean']['mean']:.1f}" if row else "")
         steps = next(rows[i]["env_steps"] for rows in s["over_training"].values() if i < len(rows))
         out.append(f"| {steps:,.0f} | " + " | ".join(cells) + " |")

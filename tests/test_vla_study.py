@@ -336,6 +336,11 @@ def test_both_evaluations_and_the_base_under_the_same_noise_reach_the_table(resu
             if line.startswith("| DSRL QF=")}
     assert [c.split(" [")[0] for c in rows["DSRL QF=20"][2:6]] == ["0.45", "0.20", "0.60", "0.45"]  # sampled, base, mode, base
     assert rows["DSRL QF=32"][3:6] == ["n/a"] * 3
+    s = json.loads((results / "vla_summary.json").read_text())
+    assert [r["success_rate_mode"]["mean"] for r in s["over_training"]["DSRL QF=20"]] == pytest.approx([0.6] * 2)
+    assert "success_rate_mode" not in s["over_training"]["DSRL QF=32"][0]  # only where every seed has it
+    md = (results / "vla_study.md").read_text()
+    assert " (0.60) / " in md.split("## Over training")[1].split("\n\n")[2]  # the mode beside the sampled success
 
 
 def test_the_base_is_read_under_the_actors_initial_std(results):
