@@ -563,7 +563,10 @@ def _plot_chunk_lengths(recs: list[dict[str, Any]]) -> None:
 
 
 def _cell(t: dict[str, Any], k: str, d: int = 2) -> str:
-    return f"{fmt(t[k]['mean'], d)} [{fmt(t[k]['ci'][0], d)}, {fmt(t[k]['ci'][1], d)}]"
+    """``mean [CI]``; the mean alone where there is no CI (one seed)."""
+    lo, hi = t[k]["ci"]
+    ci = "" if any(v is None or math.isnan(v) for v in (lo, hi)) else f" [{fmt(lo, d)}, {fmt(hi, d)}]"
+    return f"{fmt(t[k]['mean'], d)}{ci}"
 
 
 def _fewer(reduction: float) -> str:
