@@ -250,15 +250,14 @@ def progress_lines(partials: list[dict[str, Any]]) -> list[str]:
     if not partials:
         return []
     out = ["## Runs in progress", "", "Their partial records, left out of every table and test until the run ends. "
-           "The base's success under the same noise as each evaluation (`tarc-vla base-eval`, L = 20) where measured; "
+           "The base's success under the same noise as each evaluation (`tarc-vla base-eval`, at a fixed-L run's L, else "
+           "at L = 20) where measured; "
            "mean chunk length L of the sampled and the mode evaluation.", "",
            "| run | env steps | success, sampled | base, same noise | success, mode | base, zero noise | "
            "pi0 calls / episode (sampled) | L, sampled / mode |", "|---|---|---|---|---|---|---|---|"]
     for r in partials:
-        by_noise, std = r["base"].get("success_rate_by_noise", {}), r["config"].get("policy", {}).get("init_std", 1.0)
-
         def base(ev: dict[str, Any]) -> str:
-            v = by_noise.get(base_noise_key(ev.get("base_noise"), std))
+            v = base_same_noise(r, ev)
             return "-" if v is None else f"{v:.2f}"
 
         out += [f"| {r['method']}, seed {r['seed']} | {c['env_steps']:,} | {c['success_rate']:.2f} | {base(c)} | "
@@ -330,22 +329,32 @@ def _run_metrics(rec: dict[str, Any]) -> dict[str, float]:
     out = {**episode_metrics(last),
            "success_rate_all_checkpoints": float(np.mean([c["success_rate"] for c in rec["checkpoints"]]))}
     if "deterministic_eval" in last:  # a run evaluated both ways: the mode, and the base under each one's noise
-        by_noise = rec["base"].get("success_rate_by_noise", {})
         out["success_rate_mode"] = last["deterministic_eval"]["success_rate"]
-        std = rec["config"].get("policy", {}).get("init_std", 1.0)
         for key, ev in (("base_same_noise", last), ("base_same_noise_mode", last["deterministic_eval"])):
-            name = base_noise_key(ev.get("base_noise"), std)
-            if name in by_noise:
-                out[key] = by_noise[name]
+            value = base_same_noise(rec, ev)
+            if value is not None:
+                out[key] = value
     return out
 
 
-def base_noise_key(noise: str | None, init_std: float) -> str | None:
+def base_noise_key(noise: str | None, init_std: float, length: int | None = None) -> str | None:
     """The ``base_eval_<key>.json`` that holds the base under an evaluation's noise: ``tarc-vla base-eval
-    --noise N --noise-std S`` writes ``N_std<S>`` for the tanh noises when S != 1 (the actor's ``init_std``)."""
-    if noise is None or not noise.startswith("tanh-") or init_std == 1.0:
-        return noise
-    return f"{noise}_std{init_std:g}"
+    --noise N --noise-std S --length L`` writes ``N_std<S>`` for the tanh noises when S != 1 (the actor's
+    ``init_std``), with ``_L<L>`` where L is not base-eval's default (a fixed-L run's own L)."""
+    from tarc_vla.base.base_eval import BaseEvalConfig
+
+    if noise is None:
+        return None
+    key = noise if not noise.startswith("tanh-") or init_std == 1.0 else f"{noise}_std{init_std:g}"
+    return key if length is None or length == BaseEvalConfig.length else f"{key}_L{length}"
+
+
+def base_same_noise(rec: dict[str, Any], ev: dict[str, Any]) -> float | None:
+    """The base's success under the noise of evaluation ``ev`` of run ``rec``, at the run's fixed L (its own
+    chunk length, e.g. QF=32's 32) or, for an adaptive L, at base-eval's default; None where not measured."""
+    policy = rec["config"].get("policy", {})
+    key = base_noise_key(ev.get("base_noise"), policy.get("init_std", 1.0), policy.get("fixed_length"))
+    return rec["base"].get("success_rate_by_noise", {}).get(key)
 
 
 CURVES = ("success_rate", "pi0_calls_per_episode", "chunk_length_mean")  # the metrics followed over training
@@ -637,7 +646,7 @@ def _write_note(s: dict[str, Any], targeted: list[str] = ()) -> None:
             f"warm-up {st['sac']['warmup']} decisions, gamma {st['sac']['gamma']}.", "",
             "## Final checkpoints", "",
             "Success with sampled actions (DSRL's evaluation) and with the actor's mode, each beside the unsteered base "
-            "under the same noise (L = 20; n/a where the run's record lacks it).", "",
+            "under the same noise (at a fixed-L method's own L, else at L = 20; n/a where not measured).", "",
             "| method | seeds | success, sampled | base, same noise | success, mode | base, zero noise | success, mean of all "
             "checkpoints | pi0 calls / episode | queries / 100 steps | L mean | L std within episode | L min-max | episode length |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -356,6 +356,24 @@ def test_the_base_is_read_under_the_actors_initial_std(results):
     assert q20["base_same_noise"]["seeds"] == pytest.approx([0.13])
     assert q20["base_same_noise_mode"]["seeds"] == pytest.approx([0.2])
     assert vla_study.base_noise_key("tanh-full", 1.0) == "tanh-full" and vla_study.base_noise_key("zero", 0.5) == "zero"
+    assert vla_study.base_noise_key("zero", 0.5, 32) == "zero_L32" and vla_study.base_noise_key("zero", 0.5, 20) == "zero"
+
+
+def test_a_fixed_length_baseline_is_read_beside_the_base_at_its_own_length(results):
+    """QF=32 is compared with ``base_eval_<noise>_L32.json`` (`tarc-vla base-eval --length 32`), not with L = 20's."""
+    rec = _record("DSRL QF=32", 0, [3, 4], [32] * 3)
+    rec["config"] = {**rec["config"], "policy": {"encoder": "prefix", "noise_shape": "tiled", "l_min": 5, "l_max": 50,
+                                                 "init_std": 0.5, "fixed_length": 32}}
+    _evaluate_both_ways(rec)
+    rec["base"]["success_rate_by_noise"] = {"tanh-tiled_std0.5": 0.1, "tanh-tiled_std0.5_L32": 0.27, "zero": 0.3,
+                                            "zero_L32": 0.5}
+    vla_study.write_json(vla_study.RUNS / f"{rec['name']}.json", rec)
+    q32 = vla_study.aggregate(None)["table"]["DSRL QF=32"]
+    assert q32["base_same_noise"]["seeds"] == pytest.approx([0.27])
+    assert q32["base_same_noise_mode"]["seeds"] == pytest.approx([0.5])
+    partial = {**rec, "name": "DSRL-QF32_s1", "seed": 1, "partial": True}
+    assert "| DSRL QF=32, seed 1 | 1,000 | " in "\n".join(vla_study.progress_lines([partial]))
+    assert any(line.split(" | ")[3:6] == ["0.27", "0.60", "0.50"] for line in vla_study.progress_lines([partial]))
 
 
 def test_base_info_keys_every_base_eval_file_by_its_name(tmp_path):
