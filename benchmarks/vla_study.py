@@ -606,6 +606,14 @@ def _reading(s: dict[str, Any]) -> list[str]:
         lines.append(f"- **{name}**, final-checkpoint success: delta {su['delta']:+.2f} (bootstrap CI {su['delta_ci'][0]:+.2f} "
                      f"to {su['delta_ci'][1]:+.2f}), permutation p = {su['permutation_p']:.3f} ({diff}), TOST p = "
                      f"{su['tost_p']:.3f} (margin {su['tost_margin']:.3f}): {eq}{over}{red}.")
+    for m in s["methods"]:  # does the steering lift its base? (the baseline's goal: +0.2 under the same noise)
+        t = s["table"][m]
+        pairs = [(label, t[run]["mean"], t[base]["mean"]) for label, run, base in
+                 (("sampled", "success_rate", "base_same_noise"), ("mode", "success_rate_mode", "base_same_noise_mode"))
+                 if run in t and base in t]
+        if pairs:
+            lines.append(f"- **{m} against its unsteered base under the same noise**: " + "; ".join(
+                f"{label} {run:.2f} against {base:.2f} ({run - base:+.2f})" for label, run, base in pairs) + ".")
     for m, k in s.get("budgets", {}).items():
         lines.append(f"- **{m}, the budget**: realised {s['table'][m]['queries_per_100_steps']['mean'] / 100:.3f} queries per "
                      f"env step at the final evaluation against K = {k:g}; lambda ended at "

@@ -371,6 +371,9 @@ def test_a_fixed_length_baseline_is_read_beside_the_base_at_its_own_length(resul
     q32 = vla_study.aggregate(None)["table"]["DSRL QF=32"]
     assert q32["base_same_noise"]["seeds"] == pytest.approx([0.27])
     assert q32["base_same_noise_mode"]["seeds"] == pytest.approx([0.5])
+    md = (results / "vla_study.md").read_text()
+    assert ("- **DSRL QF=32 against its unsteered base under the same noise**: sampled 0.40 against 0.27 (+0.13); "
+            "mode 0.60 against 0.50 (+0.10).") in md
     partial = {**rec, "name": "DSRL-QF32_s1", "seed": 1, "partial": True}
     assert "| DSRL QF=32, seed 1 | 1,000 | " in "\n".join(vla_study.progress_lines([partial]))
     assert any(line.split(" | ")[3:6] == ["0.27", "0.60", "0.50"] for line in vla_study.progress_lines([partial]))
