@@ -53,13 +53,15 @@ PROBES: tuple[tuple[str, str, dict[str, Any]], ...] = (
 )
 """Targeted seed-0 runs against the baseline's seed 0, reported apart from the tables: the critic's
 pessimism. Every method's TD target takes the min of a random pair of its 10 critics (REDQ; the steering
-SAC's default, chosen on these runs: the pair's first seed-0 run reached 0.40 sampled success at 40k env steps
-where the mean's stayed at the base's 0.10; its rerun, the committed record, had 0.10 at 40k and 0.20 at 50k). ``mean`` is DSRL's average of the 10, whose Q ran far above the
-returns the policy got at 20 updates per decision and a sparse success (``benchmarks.vla_diagnostics``);
-no ``lcb`` (mean minus one std) run: ``benchmarks.vla_diagnostics`` reads the trained members at the last replayed
-decisions, and they agree far too closely (std about 0.005 in success units, against an overestimation near 0.5)
-for any reduction of them to correct what they share. And the actor's shape: TARC with the chunk-length head on its own network
-(``--separate-length-net``), which on the RC car lifted TARC-4 and TARC-5 to their fixed rates' reward."""
+SAC's default, chosen on these runs: the pair's first seed-0 run reached 0.40 sampled success at 40k env
+steps where the mean's stayed at the base's 0.10; its rerun, the committed record, had 0.10 at 40k and 0.20
+at 50k). ``mean`` is DSRL's average of the 10, whose Q ran far above the returns the policy got at 20
+updates per decision and a sparse success (``benchmarks.vla_diagnostics``). There is no ``lcb`` (mean
+minus one std) run: ``benchmarks.vla_diagnostics`` reads the trained members at the last replayed
+decisions, and they agree far too closely (std about 0.005 in success units, against an overestimation
+near 0.5) for any reduction of them to correct what they share. And the actor's shape: TARC with the
+chunk-length head on its own network (``--separate-length-net``), which on the RC car lifted TARC-4 and
+TARC-5 to their fixed rates' reward."""
 PROBE_NOTE = ("Each against the baseline's seed 0 at the same checkpoints (same seed, same evaluation episodes); "
               "one seed each: a lead to follow with more seeds, not a result.")
 PAPER = {"pi0_call_reduction_vs_qf20": 0.38, "success_qf20": "0.96-1.0 (appendix, three tasks)"}
