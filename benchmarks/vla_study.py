@@ -617,8 +617,10 @@ def _reading(s: dict[str, Any]) -> list[str]:
             lines.append(f"- **{m} against its unsteered base under the same noise**: " + "; ".join(
                 f"{label} {run:.2f} against {base:.2f} ({run - base:+.2f})" for label, run, base in pairs) + ".")
     for m, k in s.get("budgets", {}).items():
-        lines.append(f"- **{m}, the budget**: realised {s['table'][m]['queries_per_100_steps']['mean'] / 100:.3f} queries per "
-                     f"env step at the final evaluation against K = {k:g}; lambda ended at "
+        realised = s["table"][m]["queries_per_100_steps"]["mean"] / 100
+        lines.append(f"- **{m}, the budget**: realised {realised:.4f} queries per env step at the final evaluation "
+                     f"against K = {k:g} ({abs(realised / k - 1):.1%} {'under' if realised <= k else 'over'}; goal: "
+                     "within 5%); lambda ended at "
                      f"{', '.join(f'{x:.1f}' for x in s['final_lambda'][m])} (from c = 20) per seed "
                      "(the dual ascent of eq. 4 raises the price while the ratio is above K).")
     for m in s["methods"]:

@@ -127,6 +127,10 @@ def test_aggregate_builds_table_tests_and_figures(results):
     md = (results / "vla_study.md").read_text()
     assert "| TARC c=20 | 3 | 0.67" in md and "pi0 calls per episode: 50% fewer" in md and "p = 0.100" in md
     assert "lambda ended at 20.0, 21.0, 22.0" in md
+    # K = 0.03 realised: 2 queries per episode, 7 / 6 / 7 of 10 succeeding in 70 steps, the rest at the 400-step cap
+    realised = np.mean([20 / (70 * n + 400 * (10 - n)) for n in (7, 6, 7)])
+    assert (f"realised {realised:.4f} queries per env step at the final evaluation against K = 0.03 "
+            f"({1 - realised / 0.03:.1%} under; goal: within 5%)") in md
     assert "| 1,000 | 0.27 / 6.0 / 20.0 | 0.13 / 4.0 / 32.0 |" in md  # over training: QF=20, QF=32, ...
     first, last = s["comparisons_by_checkpoint"]["TARC c=20 vs DSRL QF=20"]
     assert first["success_rate"]["delta"] == pytest.approx(0.3 - 0.8 / 3) and last["pi0_call_reduction"] == pytest.approx(0.5)
