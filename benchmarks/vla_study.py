@@ -492,7 +492,7 @@ def _plot_figure5(methods: list[str], s: dict[str, Any]) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, (a, b, c) = plt.subplots(1, 3, figsize=(18, 4.6))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(18, 6.4))
     colors = dict(zip([m for m, _, _ in METHODS], ("tab:blue", "tab:cyan", "tab:red", "tab:orange")))
     for m in methods:
         rows = s["over_training"][m]
@@ -529,8 +529,8 @@ def _plot_figure5(methods: list[str], s: dict[str, Any]) -> None:
     c.set_ylabel("pi0 calls per episode (10 rollouts)")
     c.set_title("(c) base-policy queries over training")
     c.grid(alpha=0.3)
-    for ax in (a, b, c):
-        ax.legend(fontsize=8)
+    for ax in (a, b, c):  # below the axes: the curves stay readable with four methods and the base lines
+        ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.14))
     fig.suptitle(f"LIBERO libero_90 task 57, small pi0 base; {s['budget_note'].split(';')[0]}", fontsize=9)
     fig.tight_layout()
     fig.savefig(RESULTS / "vla_fig5.png", dpi=110)
