@@ -98,7 +98,7 @@ def monte_carlo_value(episodes: list[tuple[bool, int, float]], gamma: float, cos
     return float(np.mean(values)) if values else float("nan")
 
 
-def _final_decisions(run_dir: Path, states: int):
+def _final_decisions(run_dir: Path, states: int = 512):
     """The final checkpoint's policy and its replay's last ``states`` decisions ``(obs, actions)``, or None
     for a run without a checkpoint."""
     from safetensors.torch import load_file
@@ -115,18 +115,18 @@ def _final_decisions(run_dir: Path, states: int):
     return policy, obs, rb["action"][-states:]
 
 
-def critic_by_length(run_dir: Path, states: int = 512, step: int = 5) -> dict[str, Any] | None:
-    """The final checkpoint's critic against L (mean over the replay's last ``states`` decisions).
+def critic_by_length(final, step: int = 5) -> dict[str, Any] | None:
+    """The final checkpoint's critic against L, at its last replayed decisions (``final``, from
+    :func:`_final_decisions`; the mean over them).
 
     Every L from ``l_min`` to ``l_max`` in steps of ``step`` (and ``l_max``) replaces the L coordinate
     of the stored steering action; returns the mean Q per L, its argmax and the actor's mean L at
-    the same states, or None for a fixed-L run or a run without a checkpoint.
+    the same states, or None for a fixed-L run or a run without a checkpoint (``final`` None).
     """
     import torch
 
     from tarc_vla.policy.modeling_tarc import length_to_unit
 
-    final = _final_decisions(run_dir, states)
     if final is None or not final[0].config.adaptive:
         return None
     policy, obs, actions = final
@@ -160,12 +160,11 @@ def ensemble_shifts(qs, lcb_k: float = 1.0) -> dict[str, float]:
             "lcb": float(-lcb_k * std.mean()), "min": float((qs.min(0).values - mean).mean())}
 
 
-def critic_spread(run_dir: Path, states: int = 512) -> dict[str, Any] | None:
-    """The final checkpoint's critic members at the replay's last ``states`` decisions, as taken
-    (:func:`ensemble_shifts`), or None for a run without a checkpoint."""
+def critic_spread(final) -> dict[str, Any] | None:
+    """The final checkpoint's critic members at its last replayed decisions as taken (``final``, from
+    :func:`_final_decisions`; :func:`ensemble_shifts`), or None for a run without a checkpoint."""
     import torch
 
-    final = _final_decisions(run_dir, states)
     if final is None:
         return None
     policy, obs, actions = final
@@ -210,6 +209,7 @@ def run_diagnostics(rec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     episodes = list(zip([v > 0.5 for v in success], steps, lengths)) if len(success) == len(steps) == len(lengths) else []
     mc = scale * monte_carlo_value(episodes, cfg["sac"]["gamma"], cost, reward) if episodes else float("nan")
     q = _tail(sc.get("sac/q", []))
+    final = _final_decisions(run_dir)  # read once for both probes of the trained critic
     return {
         "name": rec["name"], "method": rec["method"], "seed": rec["seed"], "env_steps": rec["train"].get("env_steps", 0),
         "train_episodes": len(success), "train_successes": int(sum(success)),
@@ -222,7 +222,7 @@ def run_diagnostics(rec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
         "hold_gain_final": (scale * hold_gain(cfg["sac"]["gamma"], round(final_l), cost, q / scale)
                             if reward == "step" else None),
         "alpha_init": cfg["sac"].get("init_temperature"), "alpha_final": _tail(sc.get("sac/alpha", [])), "entropy_final": _tail(sc.get("sac/entropy", [])),
-        "critic_by_length": critic_by_length(run_dir), "critic_spread": critic_spread(run_dir),
+        "critic_by_length": critic_by_length(final), "critic_spread": critic_spread(final),
         "reward": reward, "cost_final": cost,
         "curves": {"q": sc.get("sac/q", []), "success": sc.get("train/success", []),
                    "chunk_length": sc.get("train/chunk_length_mean", [])},

@@ -340,15 +340,11 @@ def _run_metrics(rec: dict[str, Any]) -> dict[str, float]:
 
 
 def base_noise_key(noise: str | None, init_std: float, length: int | None = None) -> str | None:
-    """The ``base_eval_<key>.json`` that holds the base under an evaluation's noise: ``tarc-vla base-eval
-    --noise N --noise-std S --length L`` writes ``N_std<S>`` for the tanh noises when S != 1 (the actor's
-    ``init_std``), with ``_L<L>`` where L is not base-eval's default (a fixed-L run's own L)."""
-    from tarc_vla.base.base_eval import BaseEvalConfig
+    """The ``base_eval_<key>.json`` that holds the base under an evaluation's noise, at the actor's
+    ``init_std`` and a fixed-L run's own L: the name ``tarc-vla base-eval`` gives it (``eval_key``)."""
+    from tarc_vla.base.base_eval import eval_key
 
-    if noise is None:
-        return None
-    key = noise if not noise.startswith("tanh-") or init_std == 1.0 else f"{noise}_std{init_std:g}"
-    return key if length is None or length == BaseEvalConfig.length else f"{key}_L{length}"
+    return None if noise is None else eval_key(noise, init_std, length)
 
 
 def base_same_noise(rec: dict[str, Any], ev: dict[str, Any]) -> float | None:

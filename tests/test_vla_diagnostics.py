@@ -136,7 +136,7 @@ def test_the_note_says_when_the_critics_members_share_the_overestimation(tmp_pat
     vla_study.write_json(tmp_path / "runs" / "DSRL-QF20_s0.json", rec)
     _write_log(tmp_path / "work" / "DSRL-QF20_s0", [(0, 20)] * 4, [-0.3] * 30)  # Q 0.7 above never succeeding (-1)
     spread = {"states": 8, "members": 10, "std": 0.2, "pair": -0.1, "lcb": -0.2, "min": -0.3}
-    monkeypatch.setattr(vla_diagnostics, "critic_spread", lambda run_dir: spread)
+    monkeypatch.setattr(vla_diagnostics, "critic_spread", lambda final: spread)
     md_of = lambda: (vla_diagnostics.diagnose(tmp_path / "work"), (tmp_path / "results" / "vla_diagnostics.md").read_text())[1]
     assert "overestimation" in md_of() and "critics agree" not in md_of()  # a min 0.3 below: pessimism could act
     spread.update(std=0.004, pair=-0.002, lcb=-0.004, min=-0.01)

@@ -22,7 +22,7 @@ from tarc_core.settings import check_positive_int, flag_of, setting
 from tarc_vla.env.libero_env import validate_task
 from tarc_vla.policy.noise import NOISES, draw_noise
 
-__all__ = ["BASE_NOISES", "BaseEvalConfig", "evaluate_base", "evaluate_base_seeds", "run_base_eval"]
+__all__ = ["BASE_NOISES", "BaseEvalConfig", "eval_key", "evaluate_base", "evaluate_base_seeds", "run_base_eval"]
 
 BASE_NOISES = NOISES
 
@@ -71,10 +71,18 @@ class BaseEvalConfig:
     def file_name(self) -> str:
         """Where ``tarc-vla base-eval`` writes this evaluation in a base folder by default, one file per
         noise, spread and chunk length: ``base_eval.json`` (i.i.d., the default L), else
-        ``base_eval_<noise>[_std<S>][_L<L>].json`` (``_L<L>`` where L is not the default)."""
-        std = f"_std{self.noise_std:g}" if self.noise.startswith("tanh") and self.noise_std != 1.0 else ""
-        length = "" if self.length == BaseEvalConfig.length else f"_L{self.length}"
-        return "base_eval.json" if self.noise == "iid" and not length else f"base_eval_{self.noise}{std}{length}.json"
+        ``base_eval_<key>.json`` (:func:`eval_key`)."""
+        key = eval_key(self.noise, self.noise_std, self.length)
+        return "base_eval.json" if key == "iid" else f"base_eval_{key}.json"
+
+
+def eval_key(noise: str, noise_std: float = 1.0, length: int | None = None) -> str:
+    """The name of one evaluation of a base, as its default file carries it: ``<noise>[_std<S>][_L<L>]``, the
+    std for the tanh noises where it is not 1 (the actor's ``init_std``), ``_L<L>`` where L is given and not
+    the default (a fixed-L run's own L)."""
+    std = f"_std{noise_std:g}" if noise.startswith("tanh") and noise_std != 1.0 else ""
+    suffix = "" if length is None or length == BaseEvalConfig.length else f"_L{length}"
+    return f"{noise}{std}{suffix}"
 
 
 @torch.no_grad()
