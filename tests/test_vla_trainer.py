@@ -272,6 +272,33 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
 
 
 @pytest.mark.slow
+def test_a_resumed_run_goes_on_exactly_as_the_uninterrupted_one(env, backbone, tmp_path):
+    """Training to 40 env steps in one go, and to 20 then resumed to 40, give the same learner, replay,
+    lambda and evaluations: restoring the state is not enough if the checkpoint's evaluation (run after
+    saving, skipped on resume) or the envs' reset consumed state that the next updates depend on."""
+    budget = {"k": 0.05, "cost": 20.0}  # the dual's window and lambda go through the cut too
+
+    def train(out, steps, resume=False):
+        tr = Trainer(_cfg(out, steps=steps, budget=budget), resume=resume, env=env, backbone=backbone)
+        return tr, tr.train()
+
+    env.resets[:] = 0
+    whole, hist = train(tmp_path / "whole", 40)
+    env.resets[:] = 0
+    train(tmp_path / "cut", 20)
+    env.resets[:] = 99  # what the envs did in between must not matter: the checkpoint restores it
+    resumed, hist_r = train(tmp_path / "cut", 40, resume=True)
+    assert resumed.env_steps == whole.env_steps > 20 and resumed.cost == whole.cost != 20.0
+    for name, p in whole.sac.state_dict().items():
+        assert torch.equal(resumed.sac.state_dict()[name], p), name
+    rb, ref = resumed.replay.state_dict(), whole.replay.state_dict()
+    assert all(torch.equal(rb[k], ref[k]) for k in ref)
+    keys = ("env_steps", "success_rate", "episode_lengths", "per_episode", "cost")
+    assert [{k: h[k] for k in keys} for h in hist_r] == [{k: h[k] for k in keys} for h in hist]
+    assert [h["deterministic_eval"]["per_episode"] for h in hist_r] == [h["deterministic_eval"]["per_episode"] for h in hist]
+
+
+@pytest.mark.slow
 def test_modes_share_one_code_path(env, backbone, tmp_path, monkeypatch):
     """Soft c, hard budget (dual ascent), fixed QF, plain DSRL, full noise and prefix features: two
     decision rounds each through the same Trainer._round."""
