@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import compare, dispatch, fmt, minutes_since, print_progress, run_plan, seed_summary, write_json
+from benchmarks.study import compare, dispatch, equivalence_words, fmt, minutes_since, print_progress, run_plan, seed_summary, write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "vla_runs"
@@ -592,8 +592,9 @@ def _reading(s: dict[str, Any]) -> list[str]:
         if "delta" not in su:
             lines.append(f"- **{name}**: fewer than 2 seeds on one side, no test yet.")
             continue
-        eq = "equivalent within the 5% margin (TOST p < 0.05)" if su["equivalent"] else "not shown equivalent within the 5% margin"
         diff = "a significant difference" if su["permutation_p"] < 0.05 else "no significant difference"
+        lo, hi = su["delta_ci"]
+        side = "above 0: not below the baseline" if lo > 0 else "below 0: below the baseline" if hi < 0 else "includes 0"
         red = ""
         if "pi0_call_reduction" in c:
             red = (f"; pi0 calls per episode: {_fewer(c['pi0_call_reduction'])} (queries per env step: "
@@ -602,8 +603,8 @@ def _reading(s: dict[str, Any]) -> list[str]:
         over = (f"; averaged over all checkpoints delta {allc['delta']:+.2f} (CI {allc['delta_ci'][0]:+.2f} to "
                 f"{allc['delta_ci'][1]:+.2f}, permutation p = {allc['permutation_p']:.3f})" if "delta" in allc else "")
         lines.append(f"- **{name}**, final-checkpoint success: delta {su['delta']:+.2f} (bootstrap CI {su['delta_ci'][0]:+.2f} "
-                     f"to {su['delta_ci'][1]:+.2f}), permutation p = {su['permutation_p']:.3f} ({diff}), TOST p = "
-                     f"{su['tost_p']:.3f} (margin {su['tost_margin']:.3f}): {eq}{over}{red}.")
+                     f"to {su['delta_ci'][1]:+.2f}, {side}), permutation p = {su['permutation_p']:.3f} ({diff}), TOST p = "
+                     f"{su['tost_p']:.3f} (margin {su['tost_margin']:.3f}): {equivalence_words(su)}{over}{red}.")
     for m in s["methods"]:  # does the steering lift its base? (the baseline's goal: +0.2 under the same noise)
         t = s["table"][m]
         pairs = [(label, t[run]["mean"], t[base]["mean"]) for label, run, base in
