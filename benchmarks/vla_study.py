@@ -34,7 +34,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import compare, dispatch, equivalence_words, fmt, minutes_since, print_progress, run_plan, seed_summary, write_json
+from benchmarks.study import (compare, dispatch, equivalence_words, fmt, minutes_since, print_progress, run_plan,
+                              seed_summary, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "vla_runs"
