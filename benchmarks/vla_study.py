@@ -603,8 +603,8 @@ def _reading(s: dict[str, Any]) -> list[str]:
         allc = c.get("success_rate_all_checkpoints", {})
         over = (f"; averaged over all checkpoints delta {allc['delta']:+.2f} (CI {allc['delta_ci'][0]:+.2f} to "
                 f"{allc['delta_ci'][1]:+.2f}, permutation p = {allc['permutation_p']:.3f})" if "delta" in allc else "")
-        lines.append(f"- **{name}**, final-checkpoint success: delta {su['delta']:+.2f} (bootstrap CI {su['delta_ci'][0]:+.2f} "
-                     f"to {su['delta_ci'][1]:+.2f}, {side}), permutation p = {su['permutation_p']:.3f} ({diff}), TOST p = "
+        lines.append(f"- **{name}**, final-checkpoint success: delta {su['delta']:+.2f} (bootstrap CI {lo:+.2f} "
+                     f"to {hi:+.2f}, {side}), permutation p = {su['permutation_p']:.3f} ({diff}), TOST p = "
                      f"{su['tost_p']:.3f} (margin {su['tost_margin']:.3f}): {equivalence_words(su)}{over}{red}.")
     for m in s["methods"]:  # does the steering lift its base? (the baseline's goal: +0.2 under the same noise)
         t = s["table"][m]

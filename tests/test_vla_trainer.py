@@ -289,8 +289,9 @@ def test_a_resumed_run_goes_on_exactly_as_the_uninterrupted_one(env, backbone, t
     env.resets[:] = 99  # what the envs did in between must not matter: the checkpoint restores it
     resumed, hist_r = train(tmp_path / "cut", 40, resume=True)
     assert resumed.env_steps == whole.env_steps > 20 and resumed.cost == whole.cost != 20.0
+    learner = resumed.sac.state_dict()
     for name, p in whole.sac.state_dict().items():
-        assert torch.equal(resumed.sac.state_dict()[name], p), name
+        assert torch.equal(learner[name], p), name
     rb, ref = resumed.replay.state_dict(), whole.replay.state_dict()
     assert all(torch.equal(rb[k], ref[k]) for k in ref)
     keys = ("env_steps", "success_rate", "episode_lengths", "per_episode", "cost")
