@@ -47,9 +47,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from benchmarks.study import (binding_line, budget_table, compare, dispatch, equivalence_words, fmt, plot_budget, plot_budget_traces,
-                              plot_learning_curves, print_progress, recorded_steps, run_plan, seed_summary,
-                              select_runs, write_json)
+from benchmarks.study import (binding_line, budget_table, compare, dispatch, equivalence_words, fmt, permutation_words,
+                              plot_budget, plot_budget_traces, plot_learning_curves, print_progress, recorded_steps, run_plan,
+                              seed_summary, select_runs, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_WORK = "~/.cache/tarc/rccar_study"
@@ -497,7 +497,7 @@ def _claims(st: dict[str, Any]) -> list[str]:
         u = c["unpenalized_reward"]
         if "delta" not in u:
             continue
-        diff = "a difference" if u["permutation_p"] < 0.05 else "no significant difference"
+        diff = permutation_words(u["permutation_p"], *u["n"])
         lines.append(f"- **{name}**, unpenalised reward: delta {u['delta']:+.2f} (bootstrap CI {u['delta_ci'][0]:+.2f} to "
                      f"{u['delta_ci'][1]:+.2f}), permutation p = {u['permutation_p']:.3f} ({diff}), TOST p = "
                      f"{u['tost_p']:.3f}: {equivalence_words(u)}. Paper: comparable reward for the matched pairs.")
@@ -542,7 +542,7 @@ def _reading_rates(s: dict[str, Any]) -> list[str]:
         why = ("this early, learning the duration head and paying c per query costs TARC reward, so the paper's parity "
                "with the matched fixed rate is not reproduced at this budget" if short else
                ("parity needs more seeds for a test" if math.isnan(p) else
-                "a difference" if p < 0.05 else "no significant difference"))
+                permutation_words(p, len(a["seeds"]), len(c["seeds"]))))
         lines.append(f"- **Same rate, same iterations.** TARC-4 runs at 7.5 Hz like PPO-7.5Hz and gets as many PPO "
                      f"iterations ({it.get('TARC-4', 0):.0f} vs {it.get('PPO-7.5Hz', 0):.0f}); on the training starts it "
                      f"reaches {a['mean']:.1f} against {c['mean']:.1f} (permutation p = {p:.3f}): {why}.")

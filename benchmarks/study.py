@@ -24,7 +24,7 @@ from typing import Any, Callable, Sequence
 
 __all__ = ["run_plan", "select_runs", "recorded_steps", "minutes_since", "ppo_under_way", "progress", "progress_lines", "print_progress",
            "write_json", "merge_json",
-           "dispatch", "ci", "compare", "equivalence_words", "seed_summary", "fmt", "budget_table",
+           "dispatch", "ci", "compare", "equivalence_words", "permutation_words", "seed_summary", "fmt", "budget_table",
            "plot_learning_curves", "plot_budget", "plot_budget_traces", "save_figure", "pyplot"]
 
 
@@ -238,6 +238,18 @@ def equivalence_words(c: dict[str, Any], alpha: float = 0.05) -> str:
         return (f"not shown equivalent within 5%: not worse by more than 5% (p = {c['tost_p_lower']:.3f}), but it may "
                 f"be more than 5% better (p = {c['tost_p_upper']:.3f})")
     return f"not shown equivalent within 5%: it may be more than 5% worse (p = {c['tost_p_lower']:.3f})"
+
+
+def permutation_words(p: float, n_a: int, n_b: int, alpha: float = 0.05) -> str:
+    """An exact permutation p in words. With few seeds the test cannot reach ``alpha`` at all: the observed
+    labelling counts itself, so p >= 1 / C(n_a + n_b, n_a), and with equal groups its mirror ties it (2 / C).
+    Then "no significant difference" would read as evidence, so the words say what the seeds allow."""
+    from math import comb
+
+    floor = (2 if n_a == n_b else 1) / comb(n_a + n_b, n_a)
+    if floor >= alpha:
+        return f"{n_a} against {n_b} seeds cannot reach p < {alpha:g}: the lowest p they allow is {floor:.3f}"
+    return "a significant difference" if p < alpha else "no significant difference"
 
 
 def seed_summary(vals: list[float]) -> dict[str, Any]:

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.study import (compare, dispatch, equivalence_words, fmt, minutes_since, print_progress, run_plan,
-                              seed_summary, write_json)
+from benchmarks.study import (compare, dispatch, equivalence_words, fmt, minutes_since, permutation_words, print_progress,
+                              run_plan, seed_summary, write_json)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "vla_runs"
@@ -583,17 +583,13 @@ def _fewer(reduction: float) -> str:
 
 def _reading(s: dict[str, Any]) -> list[str]:
     """The study's questions answered from the measured numbers."""
-    from math import comb
-
-    n = min((len(t["success_rate"]["seeds"]) for t in s["table"].values()), default=0)
-    lines = [f"With {n} seeds per method the exact permutation test cannot go below p = {2 / comb(2 * n, n):.3f} "
-             "(two-sided), and TOST needs a spread well inside the margin; both are reported as measured."] if n >= 2 else []
+    lines = []
     for name, c in s["comparisons"].items():
         su = c["success_rate"]
         if "delta" not in su:
             lines.append(f"- **{name}**: fewer than 2 seeds on one side, no test yet.")
             continue
-        diff = "a significant difference" if su["permutation_p"] < 0.05 else "no significant difference"
+        diff = permutation_words(su["permutation_p"], *su["n"])
         lo, hi = su["delta_ci"]
         side = "above 0: not below the baseline" if lo > 0 else "below 0: below the baseline" if hi < 0 else "includes 0"
         red = ""

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.study import binding_line, budget_table, compare, equivalence_words, run_plan, write_json
+from benchmarks.study import (binding_line, budget_table, compare, equivalence_words, permutation_words, run_plan,
+                              write_json)
 
 STEPS = 40
 
@@ -157,3 +158,15 @@ def test_equivalence_words_name_the_one_sided_test_that_fails():
     assert worse["tost_p_upper"] < 0.05 <= worse["tost_p_lower"]
     assert equivalence_words(worse) == f"not shown equivalent within 5%: it may be more than 5% worse (p = {worse['tost_p_lower']:.3f})"
     assert equivalence_words(compare(base, base)) == "equivalent within 5%"
+
+
+def test_permutation_words_say_when_the_seeds_cannot_reach_significance():
+    from tarc_core.stats import permutation_test
+
+    apart = [0.6, 0.6, 0.7], [0.2, 0.0, 0.4]  # fully separated: the lowest p three against three allow
+    p = permutation_test(*apart)
+    assert p == pytest.approx(0.1)
+    assert permutation_words(p, 3, 3) == "3 against 3 seeds cannot reach p < 0.05: the lowest p they allow is 0.100"
+    assert permutation_words(0.1, 3, 2).endswith("the lowest p they allow is 0.100")  # 1 / C(5, 2): no mirror tie
+    assert permutation_words(2 / 252, 5, 5) == "a significant difference"
+    assert permutation_words(0.3, 5, 5) == "no significant difference"
