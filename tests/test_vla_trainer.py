@@ -272,18 +272,25 @@ def test_train_checkpoint_eval_and_resume(env, backbone, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_resumed_run_goes_on_exactly_as_the_uninterrupted_one(env, backbone, tmp_path):
+@pytest.mark.parametrize("compiled", [False, True], ids=["eager", "compiled"])
+def test_a_resumed_run_goes_on_exactly_as_the_uninterrupted_one(env, backbone, tmp_path, compiled):
     """Training to 40 env steps in one go, and to 20 then resumed to 40, give the same learner, replay,
     lambda and evaluations: restoring the state is not enough if the checkpoint's evaluation (run after
-    saving, skipped on resume) or the envs' reset consumed state that the next updates depend on."""
+    saving, skipped on resume) or the envs' reset consumed state that the next updates depend on. With
+    compiled updates (the study's setting) the resumed learner runs a fresh compilation of the same losses."""
     budget = {"k": 0.05, "cost": 20.0}  # the dual's window and lambda go through the cut too
 
     def train(out, steps, resume=False):
-        tr = Trainer(_cfg(out, steps=steps, budget=budget), resume=resume, env=env, backbone=backbone)
+        cfg = _cfg(out, steps=steps, budget=budget, sac={"compile": compiled})
+        tr = Trainer(cfg, resume=resume, env=env, backbone=backbone)
         return tr, tr.train()
 
+    from torch._dynamo.utils import counters
+
+    graphs = counters["stats"]["unique_graphs"]
     env.resets[:] = 0
     whole, hist = train(tmp_path / "whole", 40)
+    assert (counters["stats"]["unique_graphs"] > graphs) == compiled  # the updates ran compiled, or not at all
     env.resets[:] = 0
     train(tmp_path / "cut", 20)
     env.resets[:] = 99  # what the envs did in between must not matter: the checkpoint restores it
