@@ -68,7 +68,9 @@ from benchmarks.study import (binding_line, budget_table, compare, dispatch, equ
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "go1_runs"
 DEFAULT_WORK = "~/.cache/tarc/go1_study"
-STEPS = 5_000_000
+STEPS = 2_000_000
+"""Env steps of the main comparison, the budget sweep and the probes (the committed runs' budget); the longer
+runs have their own (:data:`LONG_STEPS`, the warm-up chain's :data:`WARM_BUDGETS`)."""
 ENVS = 1024
 PAPER_STEPS, PAPER_ENVS = 600_000_000, 8192
 SEEDS = (0, 1, 2)
