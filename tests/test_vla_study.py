@@ -130,8 +130,9 @@ def test_aggregate_builds_table_tests_and_figures(results):
     # where the success delta's CI lies, and the TOST verdict in the studies' shared words
     assert "delta +0.07 (bootstrap CI -0.03 to +0.17, includes 0), permutation p = 0.700" in md  # TARC vs QF=20
     assert ("delta +0.37 (bootstrap CI +0.27 to +0.47, above 0: not below the baseline), permutation p = 0.100 (3 "
-            "against 3 seeds cannot reach p < 0.05: the lowest p they allow is 0.100), TOST p = 0.994 (margin 0.015): not shown equivalent within 5%: not worse by more "
-            "than 5% (p = 0.004), but it may be more than 5% better (p = 0.994)") in md  # TARC vs QF=32
+            "against 3 seeds cannot reach p < 0.05: the lowest p they allow is 0.100), TOST p = 0.994 (margin 0.015): "
+            "not shown equivalent within 5%: not worse by more than 5% (p = 0.004), but it may be more than 5% better "
+            "(p = 0.994)") in md  # TARC vs QF=32
     # K = 0.03 realised: 2 queries per episode, 7 / 6 / 7 of 10 succeeding in 70 steps, the rest at the 400-step cap
     realised = np.mean([20 / (70 * n + 400 * (10 - n)) for n in (7, 6, 7)])
     assert (f"realised {realised:.4f} queries per env step at the final evaluation against K = 0.03 "

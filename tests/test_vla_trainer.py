@@ -281,7 +281,7 @@ def test_a_resumed_run_goes_on_exactly_as_the_uninterrupted_one(env, backbone, t
     budget = {"k": 0.05, "cost": 20.0}  # the dual's window and lambda go through the cut too
 
     def train(out, steps, resume=False):
-        if resume:
+        if resume and compiled:
             torch._dynamo.reset()  # as in a new process: nothing compiled before the cut is reused
         cfg = _cfg(out, steps=steps, budget=budget, sac={"compile": compiled})
         tr = Trainer(cfg, resume=resume, env=env, backbone=backbone)
