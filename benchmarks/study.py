@@ -241,12 +241,12 @@ def equivalence_words(c: dict[str, Any], alpha: float = 0.05) -> str:
 
 
 def permutation_words(p: float, n_a: int, n_b: int, alpha: float = 0.05) -> str:
-    """An exact permutation p in words. With few seeds the test cannot reach ``alpha`` at all: the observed
-    labelling counts itself, so p >= 1 / C(n_a + n_b, n_a), and with equal groups its mirror ties it (2 / C).
-    Then "no significant difference" would read as evidence, so the words say what the seeds allow."""
-    from math import comb
+    """An exact permutation p in words. With few seeds the test cannot reach ``alpha`` at all
+    (:func:`tarc_core.stats.permutation_p_floor`); then "no significant difference" would read as evidence,
+    so the words say what the seeds allow."""
+    from tarc_core.stats import permutation_p_floor
 
-    floor = (2 if n_a == n_b else 1) / comb(n_a + n_b, n_a)
+    floor = permutation_p_floor(n_a, n_b)
     if floor >= alpha:
         return f"{n_a} against {n_b} seeds cannot reach p < {alpha:g}: the lowest p they allow is {floor:.3f}"
     return "a significant difference" if p < alpha else "no significant difference"

@@ -48,6 +48,7 @@ _EXPORTS = {
     "episode_returns": "metrics",
     "bootstrap_ci": "stats",
     "permutation_test": "stats",
+    "permutation_p_floor": "stats",
     "tost": "stats",
 }
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats as _st
 
-__all__ = ["bootstrap_ci", "permutation_test", "tost", "TOSTResult"]
+__all__ = ["bootstrap_ci", "permutation_test", "permutation_p_floor", "tost", "TOSTResult"]
 
 
 def _seeds(x, name: str) -> np.ndarray:
@@ -55,6 +55,12 @@ def bootstrap_ci(a, b=None, confidence: float = 0.95, n_boot: int = 10_000, seed
     res = _st.bootstrap(data, _mean if b is None else _mean_diff, n_resamples=n_boot, confidence_level=confidence,
                         method="percentile", vectorized=True, rng=np.random.default_rng(seed))
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def permutation_p_floor(n_a: int, n_b: int) -> float:
+    """The smallest p :func:`permutation_test` can return for groups of ``n_a`` and ``n_b`` seeds: the observed
+    labelling counts itself (1 / C(n_a + n_b, n_a)), and with equal groups its mirror ties it (2 / C)."""
+    return (2 if n_a == n_b else 1) / math.comb(n_a + n_b, n_a)
 
 
 def permutation_test(a, b, max_enumerations: int = 2_000_000) -> float:
