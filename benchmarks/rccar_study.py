@@ -462,8 +462,10 @@ def _ablation_reading(a: dict[str, Any], key: str) -> str:
     vs_fixed, vs_free = c[f"{a['method']} vs {a['fixed']}"], c[f"{a['method']} vs {a['free']}"]
     if "permutation_p" not in vs_fixed or "permutation_p" not in vs_free:
         return "each of the three needs >= 2 seeds for a test"
-    # the exact permutation test cannot go below 1 / C(n1 + n2, n1): with fewer seeds "no difference" says nothing
-    floor = {b: 1 / math.comb(sum(c["n"]), c["n"][0]) for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free))}
+    from tarc_core.stats import permutation_p_floor
+
+    # below the exact test's smallest attainable p, "no difference" says nothing
+    floor = {b: permutation_p_floor(*c["n"]) for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free))}
     short = [f"{b} ({c['n'][0]} against {c['n'][1]} seeds: p >= {floor[b]:.2f})"
              for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free)) if floor[b] >= 0.05]
     if short:
