@@ -1,13 +1,15 @@
 """RC-car speed benchmark: simulator throughput and PPO wall-clock.
 
     python -m benchmarks.rccar_speed sim                       # env steps/s at 2048 cars, eager vs compiled
+    python -m benchmarks.rccar_speed sim --envs 256 --jax-python J --checkout C   # and the authors' beside it
     python -m benchmarks.rccar_speed ppo --from-study          # wall-clock figures from the study's runs
     python -m benchmarks.rccar_speed ppo --minutes 15          # or train PPO-30Hz and TARC-4 here
     python -m benchmarks.rccar_speed vs-jax --jax-python J --checkout C   # PPO throughput, ours vs the authors'
     python -m benchmarks.rccar_speed profile                   # where a training step's time goes
 
 ``sim`` steps ``RCCarVecEnv`` (dynamics, reward, delay line, observation, auto-reset) with random
-actions and reports env steps per second, the eager and the ``torch.compile`` step side by side.
+actions and reports env steps per second, the eager and the ``torch.compile`` step side by side (with
+``--jax-python`` / ``--checkout``, also the authors' batched env, jitted, on the same cores).
 ``ppo`` reports (a) the wall-clock PPO-30Hz needs to first reach 90% of its final unpenalised
 training return and (b) whether, and after how much training wall-clock, TARC-4 parks from the
 nominal start (nominal car, the hardware's success test: within 5 cm, 0.2 rad, below 0.5 m/s).
@@ -48,28 +50,48 @@ def _merge(key: str, value: Any) -> dict[str, Any]:
     return merge_json(OUT, key, value)
 
 
-def sim_throughput(num_envs: int = 2048, steps: int = 300, threads: int = 2) -> dict[str, Any]:
-    """Env steps per second of the batched simulator, eager and compiled, measured after warm-up."""
+def sim_throughput(num_envs: int = 2048, steps: int = 300, threads: int = 2, jax_python: str | None = None,
+                   checkout: str | None = None, rounds: int = 1) -> dict[str, Any]:
+    """Env steps per second of the batched simulator, eager and compiled, measured after warm-up; with the
+    authors' code (``jax_python``, ``checkout``) also theirs (their learner's batched env, jitted ``steps``
+    steps), pinned to the same ``threads`` cores, alternating with our compiled step ``rounds`` times (the
+    best of each side is kept)."""
     from robots.rccar.env import RCCarVecEnv
 
     torch.set_num_threads(threads)
+    cores = sorted(os.sched_getaffinity(0))[:threads]
+    os.sched_setaffinity(0, cores)
     out: dict[str, Any] = {"num_envs": num_envs, "threads": threads, "steps": steps,
                            "load_average_before": os.getloadavg(), "cpus": os.cpu_count()}
     g = torch.Generator().manual_seed(0)
-    for mode in ("eager", "compiled"):
+    have_jax = bool(jax_python and checkout and Path(checkout).expanduser().is_dir())
+    if jax_python and not have_jax:
+        print(f"sim: the authors' checkout {checkout!r} was not found: timing ours only")
+    theirs: list[dict[str, Any]] = []
+    for mode in ("eager",) + ("compiled",) * rounds:
         env = RCCarVecEnv(num_envs=num_envs, seed=0, compile=mode == "compiled")
         env.reset()
-        acts = torch.rand(steps + 20, num_envs, 2, generator=g) * 2 - 1
+        n = steps if mode == "compiled" else max(steps // 10, 20)
+        acts = torch.rand(20 + n, num_envs, 2, generator=g) * 2 - 1
         t = time.perf_counter()
         for i in range(20):  # warm-up (and compilation)
             env.step(acts[i])
         warm = time.perf_counter() - t
-        n = steps if mode == "compiled" else max(steps // 10, 20)
         t = time.perf_counter()
         for i in range(n):
             env.step(acts[20 + i])
         dt = time.perf_counter() - t
-        out[mode] = {"env_steps_per_s": num_envs * n / dt, "ms_per_step": 1e3 * dt / n, "warmup_s": warm}
+        row = {"env_steps_per_s": num_envs * n / dt, "ms_per_step": 1e3 * dt / n, "warmup_s": warm}
+        if mode not in out or row["env_steps_per_s"] > out[mode]["env_steps_per_s"]:
+            out[mode] = row
+        if mode == "compiled" and have_jax:
+            theirs.append(run_theirs(jax_python, str(Path(checkout).expanduser()),
+                                     ["--sim", "--variant", "ppo30", "--envs", str(num_envs), "--steps", str(steps),
+                                      "--repeats", "2"], cores))
+    if theirs:
+        out["theirs"] = max(theirs, key=lambda r: r["env_steps_per_s"])
+        out["theirs_all"] = [r["env_steps_per_s"] for r in theirs]
+        out["ours_over_theirs"] = out["compiled"]["env_steps_per_s"] / out["theirs"]["env_steps_per_s"]
     out["load_average_after"] = os.getloadavg()
     out["compiled_over_eager"] = out["compiled"]["env_steps_per_s"] / out["eager"]["env_steps_per_s"]
     out["target_env_steps_per_s"] = TARGET_STEPS_PER_S
@@ -377,21 +399,25 @@ def plot_profile(res: dict[str, Any], path: Path) -> None:
                 (ax, "ms per 1000 decisions (rollout parts, then update parts)", ""))
 
 
-def theirs_decisions_per_s(jax_python: str, checkout: str, variant: str, envs: int, steps: int,
-                           cores: list[int]) -> dict[str, Any]:
-    """The authors' jitted training steps, in their Python, pinned to ``cores`` (benchmarks/rccar_speed_jax.py)."""
+def run_theirs(jax_python: str, checkout: str, args: list[str], cores: list[int]) -> dict[str, Any]:
+    """benchmarks/rccar_speed_jax.py with ``args`` in the authors' Python, pinned to ``cores``: its JSON line."""
     import subprocess
     import sys
 
     script = Path(__file__).resolve().parent / "rccar_speed_jax.py"
-    cmd = [jax_python, str(script), "--checkout", checkout, "--variant", variant, "--envs", str(envs),
-           "--batch-size", str(envs // 2), "--steps", str(steps), "--repeats", "2"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=lambda: os.sched_setaffinity(0, cores),
-                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    proc = subprocess.run([jax_python, str(script), "--checkout", checkout, *args], capture_output=True, text=True,
+                          preexec_fn=lambda: os.sched_setaffinity(0, cores), env={**os.environ, "JAX_PLATFORMS": "cpu"})
     if proc.returncode != 0:
         print(proc.stderr[-2000:], file=sys.stderr)
         raise SystemExit(f"the authors' benchmark failed (exit {proc.returncode}); its stderr is above")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def theirs_decisions_per_s(jax_python: str, checkout: str, variant: str, envs: int, steps: int,
+                           cores: list[int]) -> dict[str, Any]:
+    """The authors' jitted training steps, in their Python, pinned to ``cores``."""
+    return run_theirs(jax_python, checkout, ["--variant", variant, "--envs", str(envs), "--batch-size", str(envs // 2),
+                                             "--steps", str(steps), "--repeats", "2"], cores)
 
 
 def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int, threads: int,
@@ -442,6 +468,9 @@ def main(argv: list[str] | None = None) -> None:
     s.add_argument("--envs", type=int, default=2048)
     s.add_argument("--steps", type=int, default=300)
     s.add_argument("--threads", type=int, default=2)
+    s.add_argument("--rounds", type=int, default=1, help="alternating timings of our compiled step and theirs")
+    s.add_argument("--jax-python", default=None, help="a Python with jax and brax: also time the authors' simulator")
+    s.add_argument("--checkout", default=None, help="local checkout of the authors' code")
     q = sub.add_parser("ppo")
     q.add_argument("--from-study", action="store_true", help="use the study's seed-0 PPO-30Hz and TARC-4 runs")
     q.add_argument("--work", default="~/.cache/tarc/rccar_study")
@@ -483,15 +512,17 @@ def main(argv: list[str] | None = None) -> None:
                                     args.our_threads))
         return
     if args.cmd == "sim":
-        if args.envs < 1 or args.steps < 1 or args.threads < 1:
-            p.error("--envs, --steps and --threads must be >= 1")
-        res = sim_throughput(args.envs, args.steps, args.threads)
+        if args.envs < 1 or args.steps < 1 or args.threads < 1 or args.rounds < 1:
+            p.error("--envs, --steps, --threads and --rounds must be >= 1")
+        res = sim_throughput(args.envs, args.steps, args.threads, args.jax_python, args.checkout, args.rounds)
         _merge("sim" if args.envs == 2048 else f"sim_{args.envs}", res)
         print(f"RC-car sim, {res['num_envs']} cars, {res['threads']} threads: compiled "
               f"{res['compiled']['env_steps_per_s'] / 1e6:.2f}M env steps/s ({res['compiled']['ms_per_step']:.2f} ms/step), "
               f"eager {res['eager']['env_steps_per_s'] / 1e6:.3f}M/s; compiled / eager = {res['compiled_over_eager']:.1f}x; "
               f"target 1M/s {'met' if res['meets_target'] else 'NOT met'} (load average "
-              f"{res['load_average_before'][0]:.1f} on {res['cpus']} CPUs)")
+              f"{res['load_average_before'][0]:.1f} on {res['cpus']} CPUs)"
+              + (f"; the authors' {res['theirs']['env_steps_per_s'] / 1e6:.2f}M/s, ours / theirs = "
+                 f"{res['ours_over_theirs']:.2f}" if "theirs" in res else ""))
     else:
         work = Path(args.work).expanduser()
         res = ppo_from_study(work) if args.from_study else ppo_here(args.minutes, args.envs, work, args.which,

@@ -13,6 +13,10 @@ epoch, so the jitted scan is what a long run amortises), runs it once to compile
 ``repeats`` times, and prints one JSON line: decisions per second (and env steps per second for
 PPO-30Hz, where they are the same).
 
+``--sim`` times the simulator alone instead: ``steps`` env steps of the learner's batched env (the
+PPO-30Hz one: Brax's episode, vmap and auto-reset wrappers around the delayed RC car) with uniform
+random actions, jitted inside one ``lax.scan``, and prints env steps per second.
+
 Current JAX rejects ``jnp.clip(a_min=, a_max=)``, which the authors' code uses; the shim below
 maps those names to ``min`` / ``max``.
 """
@@ -43,6 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--minibatches", type=int, default=32)
     p.add_argument("--steps", type=int, default=2, help="training steps per timed call")
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--sim", action="store_true", help="time env steps of the batched simulator, not training")
     a = p.parse_args(argv)
     sys.path.insert(0, a.checkout)
 
@@ -79,15 +84,23 @@ def main(argv: list[str] | None = None) -> None:
               critic_hidden_layer_sizes=(128,) * 4, critic_activation=swish, deterministic_eval=True,
               normalize_advantage=True, wandb_logging=False, **extra)
     key = jr.PRNGKey(0)
-    state = ppo.init_training_state(key)
     env_state = ppo.env.reset(jr.split(key, a.envs))
+    if a.sim:
+        actions = jr.uniform(jr.PRNGKey(1), (a.steps, a.envs, env.action_size), minval=-1.0, maxval=1.0)
 
-    @jax.jit
-    def epoch(carry):
-        return jax.lax.scan(ppo.training_step, carry, (), length=a.steps)
+        @jax.jit
+        def epoch(carry):
+            return jax.lax.scan(lambda s, u: (ppo.env.step(s, u), ()), carry, actions)
 
+        carry = env_state
+    else:
+        @jax.jit
+        def epoch(carry):
+            return jax.lax.scan(ppo.training_step, carry, (), length=a.steps)
+
+        carry = (ppo.init_training_state(key), env_state, key)
     t = time.perf_counter()
-    carry, _ = epoch((state, env_state, key))
+    carry, _ = epoch(carry)
     jax.block_until_ready(carry)
     compile_s = time.perf_counter() - t
     times = []
@@ -96,12 +109,15 @@ def main(argv: list[str] | None = None) -> None:
         carry, _ = epoch(carry)
         jax.block_until_ready(carry)
         times.append(time.perf_counter() - t)
-    decisions = a.steps * a.batch_size * a.minibatches * unroll
     best = min(times)
-    print(json.dumps({"variant": a.variant, "envs": a.envs, "batch_size": a.batch_size, "minibatches": a.minibatches,
-                      "training_steps": a.steps, "seconds": times, "compile_s": compile_s,
-                      "decisions_per_s": decisions / best, "jax": jax.__version__,
-                      "devices": [str(d) for d in jax.devices()]}))
+    common = {"envs": a.envs, "seconds": times, "compile_s": compile_s, "jax": jax.__version__,
+              "devices": [str(d) for d in jax.devices()]}
+    if a.sim:
+        print(json.dumps({"sim_steps": a.steps, "env_steps_per_s": a.steps * a.envs / best, **common}))
+    else:
+        decisions = a.steps * a.batch_size * a.minibatches * unroll
+        print(json.dumps({"variant": a.variant, "batch_size": a.batch_size, "minibatches": a.minibatches,
+                          "training_steps": a.steps, "decisions_per_s": decisions / best, **common}))
 
 
 if __name__ == "__main__":

@@ -33,3 +33,32 @@ def test_profile_splits_a_compiled_training_step_and_draws_it(tmp_path, monkeypa
     json.dumps(res)  # the results file takes it as is
     speed.plot_profile(res, tmp_path / "profile.png")
     assert (tmp_path / "profile.png").stat().st_size > 10_000
+
+
+def test_authors_half_fails_with_one_clear_message(tmp_path, capsys):
+    """A Python or checkout that cannot run the authors' code stops the benchmark with one line naming it."""
+    import sys
+
+    with pytest.raises(SystemExit, match="the authors' benchmark failed"):
+        speed.run_theirs(sys.executable, str(tmp_path), ["--sim", "--variant", "ppo30", "--envs", "4"], [0])
+    assert "ModuleNotFoundError" in capsys.readouterr().err  # their stderr is shown above the line
+
+
+def test_sim_checks_its_arguments(capsys):
+    with pytest.raises(SystemExit):
+        speed.main(["sim", "--rounds", "0"])
+    assert "--rounds" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_sim_without_the_authors_checkout_times_ours_only(tmp_path, capsys):
+    import os
+
+    cores = os.sched_getaffinity(0)
+    try:  # the benchmark pins itself to its cores
+        res = speed.sim_throughput(num_envs=8, steps=5, threads=1, jax_python="python", checkout=str(tmp_path / "none"))
+    finally:
+        os.sched_setaffinity(0, cores)
+    assert "timing ours only" in capsys.readouterr().out
+    assert res["compiled"]["env_steps_per_s"] > 0 and res["eager"]["env_steps_per_s"] > 0
+    assert "theirs" not in res and "ours_over_theirs" not in res
