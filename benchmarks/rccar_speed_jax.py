@@ -1,8 +1,9 @@
-"""The authors' JAX/Brax RC-car PPO, timed the way ``benchmarks.rccar_speed ppo-vs-jax`` times ours.
+"""The authors' JAX/Brax RC-car PPO, timed the way ``benchmarks.rccar_speed vs-jax`` times ours.
 
 Run by that benchmark with a Python that has JAX and Brax, never imported by the project:
 
     JAX_PYTHON benchmarks/rccar_speed_jax.py --checkout AUTHORS_CHECKOUT --variant tarc4 --envs 2048 ...
+    JAX_PYTHON benchmarks/rccar_speed_jax.py --checkout AUTHORS_CHECKOUT --sim --variant ppo30 --envs 256 --steps 300
 
 It builds the env and the PPO learner as the authors' RC-car launcher and experiment script do
 (``RCCar(margin_factor=20, domain_randomization, sample_init_pos, dt_divisor=1)`` behind
