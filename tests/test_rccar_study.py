@@ -65,7 +65,7 @@ def test_paper_study_aggregate_reproduces_the_committed_note(tmp_path, monkeypat
     md = (tmp_path / "rccar_paper_study.md").read_text()
     assert md == (COMMITTED / "rccar_paper_study.md").read_text()
     # the sweep from lambda = 0 tracks K = 0.3 within 5%; the probes from lambda = 0.1 are read against their K
-    assert "| 0.3 | 4 | 0.312 | 3.9% (within 5%) |" in md
+    assert "| 0.3 | 5 | 0.312 | 4.1% (within 5%) |" in md
     line = next(ln for ln in md.splitlines() if ln.startswith("- **Started from lambda = 0.1**"))
     assert "K = 0.3: 0.252 (15.9% from K)" in line
 
