@@ -471,9 +471,14 @@ def _ablation_reading(a: dict[str, Any], key: str) -> str:
     if short:
         return f"too few seeds for a test at 5% against {' and '.join(short)}: undecided"
     like_fixed, like_free = vs_fixed["permutation_p"] >= 0.05, vs_free["permutation_p"] >= 0.05
+    # the lead texts assume the free TARC-i below the fixed rate and the change in between or at one of them
     if like_fixed and not like_free:
+        if vs_free["delta"] < 0:
+            return f"it scores below {a['free']} and, at these seeds, not differently from {a['fixed']}"
         return f"it scores like {a['fixed']} and differs from {a['free']}: {a['like_fixed']}"
     if like_free and not like_fixed:
+        if vs_fixed["delta"] > 0:
+            return f"it scores above {a['fixed']} and, at these seeds, not differently from {a['free']}"
         return f"it scores like {a['free']} and differs from {a['fixed']}: {a['like_free']}"
     if not like_fixed and not like_free:
         above_fixed, above_free = vs_fixed["delta"] > 0, vs_free["delta"] > 0

@@ -188,3 +188,20 @@ def test_own_hold_network_ablations_are_tested_for_the_papers_parity_claims():
         "seeds: p >= 0.10): undecided")
     # the ablations without further baselines say nothing about parity
     assert study_mod._parity({**a, "also": []}, st) == ""
+
+
+@pytest.mark.parametrize("free, fixed, pinned, reading", [
+    # a wide free TARC-4: the change is above the fixed rate and not shown apart from the free one
+    ((100.0, 150.0, 110.0, 160.0), (139.0, 140.0, 141.0, 142.0), (149.0, 150.0, 151.0, 152.0),
+     "it scores above PPO-7.5Hz and, at these seeds, not differently from TARC-4"),
+    # a wide fixed rate: the change is below the free TARC-4 and not shown apart from the fixed rate
+    ((150.0, 151.0, 152.0, 153.0), (100.0, 160.0, 110.0, 170.0), (140.0, 141.0, 142.0, 143.0),
+     "it scores below TARC-4 and, at these seeds, not differently from PPO-7.5Hz"),
+])
+def test_ablation_reading_follows_the_sign_where_one_test_finds_no_difference(free, fixed, pinned, reading):
+    recs = ([_record("TARC-4", "main", s, v, 85.0, 7.5) for s, v in enumerate(free)]
+            + [_record("PPO-7.5Hz", "main", s, v, 85.0, 7.5) for s, v in enumerate(fixed)]
+            + [_record("TARC-4 pinned", "ablation", s, v, 85.0, 7.5) for s, v in enumerate(pinned)]
+            + [_record("PPO-30Hz", "main", 0, 150.0, 100.0, 30.0)])
+    (a,) = study_mod._ablations(recs, STUDIES["paper"])
+    assert study_mod._ablation_reading(a, "eval_train_starts") == reading
