@@ -50,6 +50,20 @@ def _merge(key: str, value: Any) -> dict[str, Any]:
     return merge_json(OUT, key, value)
 
 
+def _pin_cores(threads: int) -> list[int]:
+    """Pin this process to its first ``threads`` cores (both sides of a comparison run on them)."""
+    cores = sorted(os.sched_getaffinity(0))[:threads]
+    os.sched_setaffinity(0, cores)
+    return cores
+
+
+def _authors_checkout(jax_python: str | None, checkout: str | None) -> str | None:
+    """The authors' checkout, expanded, where a JAX Python and an existing checkout are given; else None."""
+    if jax_python and checkout and Path(checkout).expanduser().is_dir():
+        return str(Path(checkout).expanduser())
+    return None
+
+
 def sim_throughput(num_envs: int = 2048, steps: int = 300, threads: int = 2, jax_python: str | None = None,
                    checkout: str | None = None, rounds: int = 1) -> dict[str, Any]:
     """Env steps per second of the batched simulator, eager and compiled, measured after warm-up; with the
@@ -59,13 +73,12 @@ def sim_throughput(num_envs: int = 2048, steps: int = 300, threads: int = 2, jax
     from robots.rccar.env import RCCarVecEnv
 
     torch.set_num_threads(threads)
-    cores = sorted(os.sched_getaffinity(0))[:threads]
-    os.sched_setaffinity(0, cores)
+    cores = _pin_cores(threads)
     out: dict[str, Any] = {"num_envs": num_envs, "threads": threads, "steps": steps,
                            "load_average_before": os.getloadavg(), "cpus": os.cpu_count()}
     g = torch.Generator().manual_seed(0)
-    have_jax = bool(jax_python and checkout and Path(checkout).expanduser().is_dir())
-    if jax_python and not have_jax:
+    authors = _authors_checkout(jax_python, checkout)
+    if jax_python and authors is None:
         print(f"sim: the authors' checkout {checkout!r} was not found: timing ours only")
     theirs: list[dict[str, Any]] = []
     for mode in ("eager",) + ("compiled",) * rounds:
@@ -84,8 +97,8 @@ def sim_throughput(num_envs: int = 2048, steps: int = 300, threads: int = 2, jax
         row = {"env_steps_per_s": num_envs * n / dt, "ms_per_step": 1e3 * dt / n, "warmup_s": warm}
         if mode not in out or row["env_steps_per_s"] > out[mode]["env_steps_per_s"]:
             out[mode] = row
-        if mode == "compiled" and have_jax:
-            theirs.append(run_theirs(jax_python, str(Path(checkout).expanduser()),
+        if mode == "compiled" and authors is not None:
+            theirs.append(run_theirs(jax_python, authors,
                                      ["--sim", "--variant", "ppo30", "--envs", str(num_envs), "--steps", str(steps),
                                       "--repeats", "2"], cores))
     if theirs:
@@ -426,10 +439,9 @@ def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int
     the same ``threads`` cores; ``our_threads`` (default ``threads``) is how many threads ours uses on them (on
     a busy machine torch's OpenMP threads wait for each other at every op, so one thread can be faster)."""
     our_threads = threads if our_threads is None else our_threads
-    cores = sorted(os.sched_getaffinity(0))[:threads]
-    os.sched_setaffinity(0, cores)
-    have_jax = bool(jax_python and checkout and Path(checkout).expanduser().is_dir())
-    if not have_jax:
+    cores = _pin_cores(threads)
+    authors = _authors_checkout(jax_python, checkout)
+    if authors is None:
         print("vs-jax: no --jax-python / --checkout of the authors' code given (or not found): timing ours only")
     out: dict[str, Any] = {"cores": cores, "threads": threads, "our_threads": our_threads, "training_steps_per_timing": steps, "rounds": rounds,
                            "load_average_before": os.getloadavg(), "configs": {}}
@@ -438,9 +450,8 @@ def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int
         ours, theirs = [], []
         for _ in range(rounds):
             ours.append(ours_decisions_per_s(variant, envs, steps, our_threads))
-            if have_jax:
-                theirs.append(theirs_decisions_per_s(jax_python, str(Path(checkout).expanduser()), variant, envs,
-                                                     steps, cores))
+            if authors is not None:
+                theirs.append(theirs_decisions_per_s(jax_python, authors, variant, envs, steps, cores))
         best = max(ours, key=lambda r: r["decisions_per_s"])
         floor = gemm_floor(variant, envs, threads)
         row: dict[str, Any] = {"ours": best, "ours_all": [r["decisions_per_s"] for r in ours], "gemm_floor": floor}

@@ -465,9 +465,9 @@ def _ablation_reading(a: dict[str, Any], key: str) -> str:
     from tarc_core.stats import permutation_p_floor
 
     # below the exact test's smallest attainable p, "no difference" says nothing
-    floor = {b: permutation_p_floor(*c["n"]) for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free))}
-    short = [f"{b} ({c['n'][0]} against {c['n'][1]} seeds: p >= {floor[b]:.2f})"
-             for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free)) if floor[b] >= 0.05]
+    short = [f"{b} ({c['n'][0]} against {c['n'][1]} seeds: p >= {floor:.2f})"
+             for b, c in ((a["fixed"], vs_fixed), (a["free"], vs_free))
+             if (floor := permutation_p_floor(*c["n"])) >= 0.05]
     if short:
         return f"too few seeds for a test at 5% against {' and '.join(short)}: undecided"
     like_fixed, like_free = vs_fixed["permutation_p"] >= 0.05, vs_free["permutation_p"] >= 0.05
