@@ -13,6 +13,7 @@ Modules (imported lazily, so ``import tarc_core`` stays light):
     networks    the MLP helper, the critic ensemble, the squashed Gaussian head
     normalizer  running observation normaliser
     logger      TensorBoard scalars + progress bar of every training loop
+    allocator   glibc malloc settings that keep freed CPU memory for reuse (faster CPU updates)
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ _EXPORTS = {
     "permutation_test": "stats",
     "permutation_p_floor": "stats",
     "tost": "stats",
+    "retain_freed_memory": "allocator",
 }
 
 __all__ = sorted(_EXPORTS)
@@ -59,6 +61,6 @@ def __getattr__(name: str):
     if name in _EXPORTS:
         return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
     if name in ("smdp", "lagrangian", "vec_env", "wrappers", "metrics", "stats", "ppo", "sac", "replay",
-                "modules", "networks", "normalizer", "logger"):
+                "modules", "networks", "normalizer", "logger", "allocator"):
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -35,6 +35,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from tarc_core.allocator import retain_freed_memory
 from tarc_core.lagrangian import DualAscent
 from tarc_core.logger import TrainLogger
 from tarc_core.modules import ActorCritic
@@ -99,6 +100,8 @@ class PPORunner:
         self.out_dir = Path(out_dir).expanduser() if out_dir is not None else None
         self.env_device = torch.device(env.device)
         self.device = torch.device(cfg.device) if cfg.device else self.env_device  # the learner's
+        if self.device.type == "cpu":  # the update's activations are reused, not page-faulted in anew each minibatch
+            retain_freed_memory()
         self.model_args = dict(
             obs_dim=int(env.obs_dim), action_dim=int(env.action_dim), num_durations=int(env.num_durations),
             critic_obs_dim=int(env.privileged_obs_dim) if cfg.asymmetric_critic else None,
