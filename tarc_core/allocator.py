@@ -36,4 +36,4 @@ def retain_freed_memory() -> bool:
     except (OSError, AttributeError, TypeError):  # no C library handle, or one without mallopt
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-    return all([mallopt(param, value) == 1 for param, value in MALLOC_SETTINGS.values()])
+    return all([mallopt(param, value) == 1 for param, value in MALLOC_SETTINGS.values()])  # a list: every one is tried
