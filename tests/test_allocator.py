@@ -11,12 +11,16 @@ from tarc_core.allocator import MALLOC_SETTINGS, retain_freed_memory
 GLIBC = hasattr(ctypes.CDLL(None), "gnu_get_libc_version")
 
 # three 6 MiB blocks allocated and freed again and again, as a minibatch's activations are: the page faults of the
-# last 10 of 20 rounds (the first rounds fault the heap in)
+# last 10 of 20 rounds (the first rounds fault the heap in). The baseline is glibc's initial 128 KiB mmap threshold,
+# set explicitly: left alone, glibc raises it as large blocks are freed, by an amount that depends on what importing
+# torch happened to free, so the default's faults vary from run to run
 _FAULTS = """
-import resource, sys, torch
+import ctypes, resource, sys, torch
 from tarc_core.allocator import retain_freed_memory
 if sys.argv[1] == "retain":
     assert retain_freed_memory()
+else:
+    assert ctypes.CDLL(None).mallopt(-3, 128 << 10) == 1  # M_MMAP_THRESHOLD
 for i in range(20):
     if i == 10:
         before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -34,7 +38,7 @@ def _page_faults(mode: str) -> int:
 @pytest.mark.skipif(not GLIBC, reason="mallopt settings are glibc's")
 def test_retained_memory_is_reused_without_page_faults():
     pages = 10 * 3 * (6 << 20) // 4096          # every block faulted in anew each round
-    assert _page_faults("default") > pages // 4  # glibc's defaults hand (some of) the blocks back to the kernel
+    assert _page_faults("default") > pages // 4  # glibc's initial threshold hands the blocks back to the kernel
     assert _page_faults("retain") < pages // 100  # kept in the heap and reused
 
 
