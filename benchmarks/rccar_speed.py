@@ -17,8 +17,10 @@ nominal start (nominal car, the hardware's success test: within 5 cm, 0.2 rad, b
 of the authors' JAX/Brax code side by side, alternating, pinned to the same cores, for TARC-4 and
 PPO-30Hz at 256 and 2048 cars (Brax batch semantics: batch = cars / 2 sequences x 32 minibatches,
 unroll 10, 4 passes), splits our time into rollout and update, and times the update's matrix products
-alone at the same shapes and threads (``gemm_floor``: the most any fp32 implementation of this update can
-reach on these cores, rollout excluded). The authors' half needs a local
+alone at the same shapes and threads (``gemm_floor``: the most an fp32 implementation of this update can
+reach on these cores with torch's MKL, rollout excluded; ``gemm_floor_openblas``: the same with numpy's
+OpenBLAS, a check that the bound is not one BLAS library's; ``rollout_plus_floor``: our rollout as measured
+plus an update that were its GEMMs alone, the most this design can reach). The authors' half needs a local
 checkout of their code and a Python with JAX and Brax (``benchmarks/rccar_speed_jax.py`` runs there);
 without them it is skipped with a message and only our numbers are written. ``profile`` splits one
 training step of each of those configurations into its parts (simulator, policy sampling, wrapper; matrix
@@ -248,10 +250,14 @@ def ours_decisions_per_s(variant: str, envs: int, steps: int, threads: int) -> d
             "split_s": split, "update_fraction": split["update"] / wall}
 
 
-def gemm_floor(variant: str, envs: int, threads: int, repeats: int = 3) -> dict[str, Any]:
+def gemm_floor(variant: str, envs: int, threads: int, repeats: int = 3, library: str = "torch") -> dict[str, Any]:
     """The matrix products alone of one training step's update (every minibatch's actor and critic forward
     and backward GEMMs at their shapes, nothing else), timed with ``threads`` threads: an upper bound on
-    the decisions/s any fp32 implementation of the same update reaches on these cores, rollout excluded."""
+    the decisions/s an fp32 implementation of the same update reaches on these cores with that BLAS, rollout
+    excluded. ``library``: ``"torch"`` (its MKL, what our update calls) or ``"numpy"`` (its OpenBLAS, a second
+    BLAS as a check that the bound is not one library's)."""
+    from threadpoolctl import threadpool_limits
+
     from robots.rccar import SPEC
     from robots.rccar.config import RCCarTrainConfig
 
@@ -264,8 +270,11 @@ def gemm_floor(variant: str, envs: int, threads: int, repeats: int = 3) -> dict[
     nets = ((ppo.batch_size * (ppo.unroll_length + 1), (env.obs_dim, *ppo.critic_hidden, 1)),
             (ppo.batch_size * ppo.unroll_length, (env.obs_dim, *ppo.policy_hidden, heads)))
     g = torch.Generator().manual_seed(0)
-    mats = [(torch.randn(rows, d_in, generator=g), torch.randn(d_in, d_out, generator=g), torch.randn(rows, d_out, generator=g),
-             i > 0) for rows, dims in nets for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:]))]
+    if library not in ("torch", "numpy"):
+        raise ValueError(f"gemm_floor: library must be 'torch' or 'numpy', got {library!r}")
+    array = (lambda t: t) if library == "torch" else (lambda t: t.numpy())  # noqa: E731
+    mats = [(*(array(torch.randn(*shape, generator=g)) for shape in ((rows, d_in), (d_in, d_out), (rows, d_out))), i > 0)
+            for rows, dims in nets for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:]))]
 
     def one_minibatch() -> None:
         for x, w, gy, needs_dx in mats:
@@ -276,14 +285,15 @@ def gemm_floor(variant: str, envs: int, threads: int, repeats: int = 3) -> dict[
 
     flops = sum(2 * x.shape[0] * w.shape[0] * w.shape[1] * (3 if dx else 2) for x, w, _, dx in mats)
     steps = ppo.num_minibatches * ppo.num_updates_per_batch
-    one_minibatch()
     best = math.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        for _ in range(steps):
-            one_minibatch()
-        best = min(best, time.perf_counter() - t)
-    return {"seconds": best, "gflop": flops * steps / 1e9, "gflop_per_s": flops * steps / 1e9 / best,
+    with threadpool_limits(threads, user_api="blas"):
+        one_minibatch()
+        for _ in range(repeats):
+            t = time.perf_counter()
+            for _ in range(steps):
+                one_minibatch()
+            best = min(best, time.perf_counter() - t)
+    return {"library": library, "seconds": best, "gflop": flops * steps / 1e9, "gflop_per_s": flops * steps / 1e9 / best,
             "decisions_per_s": ppo.decisions_per_training_step / best}
 
 
@@ -434,7 +444,7 @@ def theirs_decisions_per_s(jax_python: str, checkout: str, variant: str, envs: i
 
 
 def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int, threads: int,
-           our_threads: int | None = None) -> dict[str, Any]:
+           our_threads: int | None = None, configs=VS_JAX_CONFIGS) -> dict[str, Any]:
     """Ours and theirs, alternating ``rounds`` times per configuration; the best of each is kept. Both run on
     the same ``threads`` cores; ``our_threads`` (default ``threads``) is how many threads ours uses on them (on
     a busy machine torch's OpenMP threads wait for each other at every op, so one thread can be faster)."""
@@ -445,7 +455,7 @@ def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int
         print("vs-jax: no --jax-python / --checkout of the authors' code given (or not found): timing ours only")
     out: dict[str, Any] = {"cores": cores, "threads": threads, "our_threads": our_threads, "training_steps_per_timing": steps, "rounds": rounds,
                            "load_average_before": os.getloadavg(), "configs": {}}
-    for variant, envs in VS_JAX_CONFIGS:
+    for variant, envs in configs:
         key = f"{variant}_{envs}"
         ours, theirs = [], []
         for _ in range(rounds):
@@ -454,7 +464,12 @@ def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int
                 theirs.append(theirs_decisions_per_s(jax_python, authors, variant, envs, steps, cores))
         best = max(ours, key=lambda r: r["decisions_per_s"])
         floor = gemm_floor(variant, envs, threads)
-        row: dict[str, Any] = {"ours": best, "ours_all": [r["decisions_per_s"] for r in ours], "gemm_floor": floor}
+        floor_openblas = gemm_floor(variant, envs, threads, library="numpy")
+        # the most our design can reach: its rollout as measured plus an update that were its GEMMs alone (faster BLAS)
+        bound = best["decisions_per_s"] * best["seconds"] / (best["split_s"]["rollout"] + best["training_steps"]
+                                                             * min(floor["seconds"], floor_openblas["seconds"]))
+        row: dict[str, Any] = {"ours": best, "ours_all": [r["decisions_per_s"] for r in ours], "gemm_floor": floor,
+                               "gemm_floor_openblas": floor_openblas, "rollout_plus_floor_decisions_per_s": bound}
         if theirs:
             tb = max(theirs, key=lambda r: r["decisions_per_s"])
             row.update(theirs=tb, theirs_all=[r["decisions_per_s"] for r in theirs],
@@ -462,12 +477,15 @@ def vs_jax(jax_python: str | None, checkout: str | None, steps: int, rounds: int
         out["configs"][key] = row
         if theirs:
             row["floor_over_theirs"] = floor["decisions_per_s"] / row["theirs"]["decisions_per_s"]
+            row["rollout_plus_floor_over_theirs"] = bound / row["theirs"]["decisions_per_s"]
         print(f"{key}: ours {best['decisions_per_s'] / 1e3:.1f}k decisions/s (update {100 * best['update_fraction']:.0f}%)"
               + (f", theirs {row['theirs']['decisions_per_s'] / 1e3:.1f}k, ratio {row['ours_over_theirs']:.2f}"
                  if theirs else "")
               + f"; the update's GEMMs alone: {floor['decisions_per_s'] / 1e3:.1f}k decisions/s "
-                f"({floor['gflop_per_s']:.0f} GFLOP/s)" + (f" = {row['floor_over_theirs']:.2f} x theirs" if theirs else ""),
-              flush=True)
+                f"({floor['gflop_per_s']:.0f} GFLOP/s; OpenBLAS {floor_openblas['gflop_per_s']:.0f})"
+              + (f" = {row['floor_over_theirs']:.2f} x theirs" if theirs else "")
+              + f"; our rollout plus those GEMMs: {bound / 1e3:.1f}k decisions/s"
+              + (f" = {row['rollout_plus_floor_over_theirs']:.2f} x theirs" if theirs else ""), flush=True)
     out["load_average_after"] = os.getloadavg()
     return out
 
@@ -500,17 +518,19 @@ def main(argv: list[str] | None = None) -> None:
                    help="torch threads of our half on those cores (default: --threads)")
     f = sub.add_parser("profile", help="where a PPO training step's time goes, per configuration (and a figure)")
     f.add_argument("--threads", type=int, default=1, help="torch threads (default: 1, as the studies train)")
-    f.add_argument("--configs", default=",".join(f"{v}_{n}" for v, n in VS_JAX_CONFIGS),
-                   help="comma-separated VARIANT_CARS (default: all four)")
+    known = {f"{v}_{n}": (v, n) for v, n in VS_JAX_CONFIGS}
+    for sp in (v, f):
+        sp.add_argument("--configs", default=",".join(known), help="comma-separated VARIANT_CARS (default: all four)")
     args = p.parse_args(argv)
-    if args.cmd == "profile":
-        if args.threads < 1:
-            p.error(f"--threads must be >= 1, got {args.threads}")
-        known = {f"{v}_{n}": (v, n) for v, n in VS_JAX_CONFIGS}
+    if args.cmd in ("profile", "vs-jax"):
         bad = [c for c in args.configs.split(",") if c not in known]
         if bad:
             p.error(f"--configs: unknown {', '.join(bad)}; allowed: {', '.join(known)}")
-        res = profile(args.threads, [known[c] for c in args.configs.split(",")])
+        configs = [known[c] for c in args.configs.split(",")]
+    if args.cmd == "profile":
+        if args.threads < 1:
+            p.error(f"--threads must be >= 1, got {args.threads}")
+        res = profile(args.threads, configs)
         _merge(f"profile_{args.threads}_thread{'s' if args.threads > 1 else ''}", res)
         plot_profile(res, RESULTS / f"rccar_speed_profile_{args.threads}t.png")
         return
@@ -519,8 +539,9 @@ def main(argv: list[str] | None = None) -> None:
             p.error("--steps, --rounds and --threads must be >= 1")
         if args.our_threads is not None and not 1 <= args.our_threads <= args.threads:
             p.error(f"--our-threads must be in 1..{args.threads} (--threads), got {args.our_threads}")
-        _merge("ppo_vs_jax", vs_jax(args.jax_python, args.checkout, args.steps, args.rounds, args.threads,
-                                    args.our_threads))
+        key = "ppo_vs_jax" if len(configs) == len(known) else "ppo_vs_jax_" + args.configs.replace(",", "_")
+        _merge(key, vs_jax(args.jax_python, args.checkout, args.steps, args.rounds, args.threads, args.our_threads,
+                           configs))  # a subset of the configurations goes under its own key
         return
     if args.cmd == "sim":
         if args.envs < 1 or args.steps < 1 or args.threads < 1 or args.rounds < 1:

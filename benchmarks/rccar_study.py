@@ -71,13 +71,13 @@ PROBES = (("TARC-5_c0", "TARC-5 c=0", dict(variant="tarc", max_hold=5, cost=0.0)
                                                                            lambda0=0.1)) for k in BUDGETS),
           ("TARC-10_c0", "TARC-10 c=0", dict(variant="tarc", max_hold=10, cost=0.0)),
           ("TARC-10_K0.15", "TARC-10 K=0.15", dict(variant="tarc", max_hold=10, budget=0.15)),
-          ("TARC-10_K0.15_lr0.2", "TARC-10 K=0.15 dual lr 0.2", dict(variant="tarc", max_hold=10, budget=0.15,
-                                                                     dual_lr=0.2)))
+          *((f"TARC-10_K0.15_lr{lr:g}", f"TARC-10 K=0.15 dual lr {lr:g}", dict(variant="tarc", max_hold=10, budget=0.15,
+                                                                              dual_lr=lr)) for lr in (0.2, 0.5, 1.0)))
 """Targeted runs on whether the budget can bind: the query ratio the task reward alone chooses (c = 0); the
 budget sweep started from lambda = 0.1 instead of the default 0 (from there the first updates push the policy to
 its longest hold, and once lambda is 0 the task reward's weak pull does not bring it back up to K); and a budget
-below TARC-10's free ratio (K = 0.15), with the default dual step size and with 4x it (at the default lambda is
-still rising at the end of the run)."""
+below TARC-10's free ratio (K = 0.15), with the default dual step size and with 4x, 10x and 20x it (at the default
+lambda is still rising at the end of the run; 75M env steps give TARC-10 only some 31 dual updates)."""
 
 
 MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",

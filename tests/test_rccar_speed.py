@@ -62,3 +62,29 @@ def test_sim_without_the_authors_checkout_times_ours_only(tmp_path, capsys):
     assert "timing ours only" in capsys.readouterr().out
     assert res["compiled"]["env_steps_per_s"] > 0 and res["eager"]["env_steps_per_s"] > 0
     assert "theirs" not in res and "ours_over_theirs" not in res
+
+
+def test_gemm_floor_times_the_same_products_with_either_blas():
+    mkl, openblas = (speed.gemm_floor("ppo30", 16, threads=1, repeats=1, library=lib) for lib in ("torch", "numpy"))
+    assert (mkl["library"], openblas["library"]) == ("torch", "numpy")
+    assert mkl["gflop"] == openblas["gflop"] > 0
+    assert mkl["seconds"] > 0 and openblas["seconds"] > 0
+    with pytest.raises(ValueError, match="library must be 'torch' or 'numpy', got 'blis'"):
+        speed.gemm_floor("ppo30", 16, threads=1, library="blis")
+
+
+@pytest.mark.slow
+def test_vs_jax_without_the_authors_bounds_ours_by_its_rollout_plus_gemms(tmp_path, capsys):
+    import os
+
+    cores = os.sched_getaffinity(0)
+    try:  # the benchmark pins itself to its cores
+        res = speed.vs_jax(None, None, steps=1, rounds=1, threads=1, configs=(("tarc4", 16),))
+    finally:
+        os.sched_setaffinity(0, cores)
+    assert "timing ours only" in capsys.readouterr().out
+    row = res["configs"]["tarc4_16"]
+    assert "theirs" not in row and "rollout_plus_floor_over_theirs" not in row
+    assert row["gemm_floor"]["library"] == "torch" and row["gemm_floor_openblas"]["library"] == "numpy"
+    # the bound leaves out the update's non-GEMM work, so it lies above what ours measured
+    assert row["rollout_plus_floor_decisions_per_s"] > row["ours"]["decisions_per_s"]
