@@ -72,12 +72,15 @@ PROBES = (("TARC-5_c0", "TARC-5 c=0", dict(variant="tarc", max_hold=5, cost=0.0)
           ("TARC-10_c0", "TARC-10 c=0", dict(variant="tarc", max_hold=10, cost=0.0)),
           ("TARC-10_K0.15", "TARC-10 K=0.15", dict(variant="tarc", max_hold=10, budget=0.15)),
           *((f"TARC-10_K0.15_lr{lr:g}", f"TARC-10 K=0.15 dual lr {lr:g}", dict(variant="tarc", max_hold=10, budget=0.15,
-                                                                              dual_lr=lr)) for lr in (0.2, 0.5, 1.0)))
+                                                                              dual_lr=lr)) for lr in (0.2, 0.5, 1.0)),
+          ("TARC-10_K0.25", "TARC-10 K=0.25", dict(variant="tarc", max_hold=10, budget=0.25)))
 """Targeted runs on whether the budget can bind: the query ratio the task reward alone chooses (c = 0); the
 budget sweep started from lambda = 0.1 instead of the default 0 (from there the first updates push the policy to
 its longest hold, and once lambda is 0 the task reward's weak pull does not bring it back up to K); and a budget
-below TARC-10's free ratio (K = 0.15), with the default dual step size and with 4x, 10x and 20x it (at the default
-lambda is still rising at the end of the run; 75M env steps give TARC-10 only some 31 dual updates)."""
+below TARC-10's free ratio (K = 0.15), with the default dual step size and with 4x, 10x and 20x it. K = 0.15 lies
+2.3% below TARC-10's lowest reachable ratio, (1 - 0.9) / (1 - 0.9^10) = 0.1535 (every decision held 10 steps), so
+it cannot be met: the larger steps show how close dual ascent brings the ratio to that floor in the run's some 31
+dual updates. K = 0.25 is a budget TARC-10 can meet, between that floor and its free ratio (0.367 at c = 0)."""
 
 
 MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
@@ -321,6 +324,9 @@ def _method_stats(main: list[dict[str, Any]], key: str, study: Study) -> dict[st
 def aggregate(args) -> dict[str, Any]:
     import numpy as np
 
+    from tarc_core.ppo import PPOConfig
+    from tarc_core.smdp import lowest_query_ratio
+
     study = STUDIES[args.study]
     recs = load_records(study)
     if not recs:
@@ -344,8 +350,10 @@ def aggregate(args) -> dict[str, Any]:
                          "penalized_reward": r["eval"]["penalized_reward"],
                          "control_frequency_hz": r["eval"]["control_frequency_hz"]} for r in cost_runs + main_c],
                        key=lambda x: x["c"])
+    gamma = PPOConfig.gamma  # the RC car's (the paper's table)
     probe_rows = [{"method": r["method"], "c": r["config"]["cost"], "K": r["config"]["budget"],
-                   "lambda0": r["config"].get("lambda0", 0.0),
+                   "lambda0": r["config"].get("lambda0", 0.0), "dual_lr": r["config"].get("dual_lr", PPOConfig.dual_lr),
+                   "lowest_ratio": lowest_query_ratio(r["config"]["max_hold"], gamma),
                    "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
                    "eval_ratio": r["eval"]["discounted_query_ratio"], "final_cost": r["train"]["curve"][-1]["cost"],
                    "control_frequency_hz": r["eval"]["control_frequency_hz"],
@@ -628,13 +636,15 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
         out += ["", "Paper: the RC car's frequency is insensitive to c (each TARC-i keeps its rate).", ""]
     if s.get("probes"):
         out += ["## Can the budget bind? (targeted runs, seed 0)", "",
-                "| run | c | K | realised ratio (training) | realised ratio (evaluation) | final c / lambda | control freq (Hz) | unpenalised (eval starts) | unpenalised (train starts) |",
-                "|---|---|---|---|---|---|---|---|---|"]
-        out += [f"| {r['method']} | {r['c']:g} | {fmt(r['K'], 2)} | {r['train_ratio']:.3f} | {r['eval_ratio']:.3f} | "
-                f"{r['final_cost']:.3f} | {r['control_frequency_hz']:.2f} | {r['unpenalized_reward']:.1f} | "
-                f"{fmt(r['unpenalized_reward_train_starts'], 1)} |" for r in s["probes"]]
+                "| run | c | K | lowest ratio | realised ratio (training) | realised ratio (evaluation) | final c / lambda | control freq (Hz) | unpenalised (eval starts) | unpenalised (train starts) |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
+        out += [f"| {r['method']} | {r['c']:g} | {fmt(r['K'], 2)} | {r['lowest_ratio']:.4f} | {r['train_ratio']:.3f} | "
+                f"{r['eval_ratio']:.3f} | {r['final_cost']:.3f} | {r['control_frequency_hz']:.2f} | "
+                f"{r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} |" for r in s["probes"]]
         out += ["", "With c = 0 the query ratio is what the task reward alone chooses; a budget K above it cannot bind "
-                "(eq. 1 is an inequality), a budget below it must be tracked by dual ascent.", ""]
+                "(eq. 1 is an inequality), a budget below it must be tracked by dual ascent. The lowest ratio is every "
+                "decision held the longest, (1 - gamma) / (1 - gamma^i): a K below it cannot be met at all, the ratio "
+                "can at best reach that floor and lambda keeps rising.", ""]
     for a in s.get("ablations", []):
         out += [f"## Ablation: {a['method']}, against {a['free']} and {a['fixed']}", "",
                 f"{a['method']} {a['about']}.", "",
