@@ -18,12 +18,14 @@ def test_paper_plan_runs_seed_zero_of_every_part_first():
     runs = plan(STUDIES["paper"])
     names = [r.name for r in runs]
     # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the seven ablations x 5 seeds
-    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 8 + 7 * 5
+    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 11 + 7 * 5
     first = runs[:19]
     assert {r.seed for r in first} == {0} and {r.group for r in first} == {"main", "budget", "cost", "probe"}
     probes = {r.name: r.cfg for r in runs if r.group == "probe"}
     assert probes["TARC-5_c0_s0"]["cost"] == 0.0 and probes["TARC-10_K0.15_s0"]["budget"] == 0.15
-    assert probes["TARC-10_K0.15_lr0.2_s0"] == dict(variant="tarc", max_hold=10, budget=0.15, dual_lr=0.2, seed=0)
+    for lr, name in ((0.2, "lr0.2"), (0.5, "lr0.5"), (1.0, "lr1")):  # K = 0.15 at 4x, 10x and 20x the dual step
+        assert probes[f"TARC-10_K0.15_{name}_s0"] == dict(variant="tarc", max_hold=10, budget=0.15, dual_lr=lr, seed=0)
+    assert probes["TARC-10_K0.25_s0"] == dict(variant="tarc", max_hold=10, budget=0.25, seed=0)  # one it can meet
     # the sweep starts lambda at the default 0; the probes repeat it from lambda = 0.1 (the earlier default)
     assert {r.cfg["budget"] for r in runs if r.group == "budget"} == {0.3, 0.4, 0.6, 0.7}
     assert not any("lambda0" in r.cfg or "cost" in r.cfg for r in runs if r.group == "budget")
