@@ -324,7 +324,7 @@ def _method_stats(main: list[dict[str, Any]], key: str, study: Study) -> dict[st
 def aggregate(args) -> dict[str, Any]:
     import numpy as np
 
-    from tarc_core.ppo import PPOConfig
+    from robots.rccar.config import RCCarTrainConfig, make_ppo_config
     from tarc_core.smdp import lowest_query_ratio
 
     study = STUDIES[args.study]
@@ -350,10 +350,10 @@ def aggregate(args) -> dict[str, Any]:
                          "penalized_reward": r["eval"]["penalized_reward"],
                          "control_frequency_hz": r["eval"]["control_frequency_hz"]} for r in cost_runs + main_c],
                        key=lambda x: x["c"])
-    gamma = PPOConfig.gamma  # the RC car's (the paper's table)
     probe_rows = [{"method": r["method"], "c": r["config"]["cost"], "K": r["config"]["budget"],
-                   "lambda0": r["config"].get("lambda0", 0.0), "dual_lr": r["config"].get("dual_lr", PPOConfig.dual_lr),
-                   "lowest_ratio": lowest_query_ratio(r["config"]["max_hold"], gamma),
+                   "lambda0": r["config"].get("lambda0", 0.0),
+                   "lowest_ratio": lowest_query_ratio(r["config"]["max_hold"],
+                                                      make_ppo_config(RCCarTrainConfig(**r["config"])).gamma),
                    "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
                    "eval_ratio": r["eval"]["discounted_query_ratio"], "final_cost": r["train"]["curve"][-1]["cost"],
                    "control_frequency_hz": r["eval"]["control_frequency_hz"],

@@ -16,11 +16,11 @@ GLIBC = hasattr(ctypes.CDLL(None), "gnu_get_libc_version")
 # torch happened to free, so the default's faults vary from run to run
 _FAULTS = """
 import ctypes, resource, sys, torch
-from tarc_core.allocator import retain_freed_memory
+from tarc_core.allocator import MALLOC_SETTINGS, retain_freed_memory
 if sys.argv[1] == "retain":
     assert retain_freed_memory()
 else:
-    assert ctypes.CDLL(None).mallopt(-3, 128 << 10) == 1  # M_MMAP_THRESHOLD
+    assert ctypes.CDLL(None).mallopt(MALLOC_SETTINGS["M_MMAP_THRESHOLD"][0], 128 << 10) == 1
 for i in range(20):
     if i == 10:
         before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
