@@ -82,6 +82,10 @@ below TARC-10's free ratio (K = 0.15), with the default dual step size and with 
 it cannot be met: the larger steps show how close dual ascent brings the ratio to that floor in the run's some 31
 dual updates. K = 0.25 is a budget TARC-10 can meet, between that floor and its free ratio (0.367 at c = 0)."""
 
+REPEATED_PROBES = ("TARC-10_K0.25",)
+"""Probes whose reading is a claim of the paper's (a budget TARC-10 can meet is tracked within 5%), so they
+run over the main seeds like the TARC-5 sweep; their seeds 1-4 come last in the plan."""
+
 
 MATCHED = {"TARC-4": "PPO-10Hz", "TARC-5": "PPO-7.5Hz", "TARC-10": "PPO-7.5Hz", "TARC-3": "PPO-10Hz",
            "TARC-9": "PPO-7.5Hz"}
@@ -197,7 +201,7 @@ def plan(study: Study) -> list[Run]:
     """All runs, in the order they are started. The small study: seeds 0-2 of the main comparison, the
     budget and cost studies, then seeds 3-4. The paper study, whose runs are long: seed 0 of every
     method, the budget and cost sweeps and the probes at seed 0, then seed by seed the rest (a study cut
-    short still has every part)."""
+    short still has every part), and last the other seeds of the repeated probes."""
     main = [Run(f"{m}_s{s}", m, "main", s, {**kw, "seed": s}) for s in SEEDS for m, kw in study.methods]
     budget = [Run(f"TARC-{BUDGET_HOLD}_K{k:g}_s{s}", f"TARC-{BUDGET_HOLD} K={k:g}", "budget", s,
                   dict(variant="tarc", max_hold=BUDGET_HOLD, budget=k, seed=s)) for s in study.budget_seeds
@@ -205,11 +209,14 @@ def plan(study: Study) -> list[Run]:
     cost = [Run(f"TARC-{COST_HOLD}_c{c:g}_s0", f"TARC-{COST_HOLD} c={c:g}", "cost", 0,
                 dict(variant="tarc", max_hold=COST_HOLD, cost=c, seed=0)) for c in COSTS]
     probe = [Run(f"{name}_s0", method, "probe", 0, {**kw, "seed": 0}) for name, method, kw in study.probes]
+    repeated = [Run(f"{name}_s{s}", method, "probe", s, {**kw, "seed": s}) for s in SEEDS[1:]
+                for name, method, kw in study.probes if name in REPEATED_PROBES]
     ablation = [Run(f"{a.name}_s{s}", a.method, "ablation", s, {**a.cfg, "seed": s}) for s in SEEDS
                 for a in study.ablations]
     first = (1 if study.name == "paper" else 3) * len(study.methods)
     seed0 = [r for r in budget if r.seed == 0]
-    return main[:first] + seed0 + cost + probe + main[first:] + [r for r in budget if r.seed != 0] + ablation
+    return (main[:first] + seed0 + cost + probe + main[first:] + [r for r in budget if r.seed != 0] + ablation
+            + repeated)
 
 
 def _done(run: Run, steps: int, study: Study) -> bool:
@@ -350,16 +357,17 @@ def aggregate(args) -> dict[str, Any]:
                          "penalized_reward": r["eval"]["penalized_reward"],
                          "control_frequency_hz": r["eval"]["control_frequency_hz"]} for r in cost_runs + main_c],
                        key=lambda x: x["c"])
-    probe_rows = [{"method": r["method"], "c": r["config"]["cost"], "K": r["config"]["budget"],
-                   "lambda0": r["config"].get("lambda0", 0.0),
-                   "lowest_ratio": lowest_query_ratio(r["config"]["max_hold"],
-                                                      make_ppo_config(RCCarTrainConfig(**r["config"])).gamma),
-                   "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
-                   "eval_ratio": r["eval"]["discounted_query_ratio"], "final_cost": r["train"]["curve"][-1]["cost"],
-                   "control_frequency_hz": r["eval"]["control_frequency_hz"],
-                   "unpenalized_reward": r["eval"]["unpenalized_reward"],
-                   "unpenalized_reward_train_starts": r.get("eval_train_starts", {}).get("unpenalized_reward")}
-                  for r in recs if r["group"] == "probe"]
+    per_probe = [{"method": r["method"], "c": r["config"]["cost"], "K": r["config"]["budget"],
+                  "lambda0": r["config"].get("lambda0", 0.0),
+                  "lowest_ratio": lowest_query_ratio(r["config"]["max_hold"],
+                                                     make_ppo_config(RCCarTrainConfig(**r["config"])).gamma),
+                  "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
+                  "eval_ratio": r["eval"]["discounted_query_ratio"], "final_cost": r["train"]["curve"][-1]["cost"],
+                  "control_frequency_hz": r["eval"]["control_frequency_hz"],
+                  "unpenalized_reward": r["eval"]["unpenalized_reward"],
+                  "unpenalized_reward_train_starts": r.get("eval_train_starts", {}).get("unpenalized_reward")}
+                 for r in recs if r["group"] == "probe"]
+    probe_rows = budget_table(per_probe, by="method")
     steps = sorted({r["config"]["steps"] for r in recs})
     envs = sorted({r["config"]["num_envs"] for r in recs})
     wall = [r["train"]["wall_time_s"] for r in recs]
@@ -635,16 +643,18 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
                 f"{r['control_frequency_hz']:.2f} |" for r in s["cost_sweep"]]
         out += ["", "Paper: the RC car's frequency is insensitive to c (each TARC-i keeps its rate).", ""]
     if s.get("probes"):
-        out += ["## Can the budget bind? (targeted runs, seed 0)", "",
-                "| run | c | K | lowest ratio | realised ratio (training) | realised ratio (evaluation) | final c / lambda | control freq (Hz) | unpenalised (eval starts) | unpenalised (train starts) |",
-                "|---|---|---|---|---|---|---|---|---|---|"]
-        out += [f"| {r['method']} | {r['c']:g} | {fmt(r['K'], 2)} | {r['lowest_ratio']:.4f} | {r['train_ratio']:.3f} | "
+        out += ["## Can the budget bind? (targeted runs)", "",
+                "| run | seeds | c | K | lowest ratio | realised ratio (training) | error (mean over seeds) | realised ratio (evaluation) | final c / lambda | control freq (Hz) | unpenalised (eval starts) | unpenalised (train starts) |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        out += [f"| {r['method']} | {r['seeds']} | {r['c']:g} | {fmt(r['K'], 2)} | {r['lowest_ratio']:.4f} | "
+                f"{r['train_ratio']:.3f} | {fmt(100 * r['train_rel_error'], 1) + '%' if 'train_rel_error' in r else '-'} | "
                 f"{r['eval_ratio']:.3f} | {r['final_cost']:.3f} | {r['control_frequency_hz']:.2f} | "
                 f"{r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} |" for r in s["probes"]]
         out += ["", "With c = 0 the query ratio is what the task reward alone chooses; a budget K above it cannot bind "
                 "(eq. 1 is an inequality), a budget below it must be tracked by dual ascent. The lowest ratio is every "
                 "decision held the longest, (1 - gamma) / (1 - gamma^i): a K below it cannot be met at all, the ratio "
-                "can at best reach that floor and lambda keeps rising.", ""]
+                "can at best reach that floor and lambda keeps rising. Numbers are means over the seeds; the error is each "
+                "seed's |ratio - K| / K, averaged.", ""]
     for a in s.get("ablations", []):
         out += [f"## Ablation: {a['method']}, against {a['free']} and {a['fixed']}", "",
                 f"{a['method']} {a['about']}.", "",

@@ -263,22 +263,26 @@ def fmt(x: float | None, d: int = 2) -> str:
     return "nan" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{d}f}"
 
 
-def budget_table(per_run: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per budget K (and per training length ``steps`` where the rows carry one) from per-run rows
-    (``K``, ``train_ratio`` and any numbers): the mean over the seeds, the realised training ratio's
-    relative error per seed and its mean over the seeds (the paper's "mean deviation"; the error of the
-    mean ratio would let seeds on either side of K cancel), and whether that is within the paper's 5 %."""
+def budget_table(per_run: list[dict[str, Any]], by: str = "K") -> list[dict[str, Any]]:
+    """One row per budget K (or per value of ``by``, e.g. a probe's name, in the order first met) and per
+    training length ``steps`` where the rows carry one, from per-run rows (``K``, ``train_ratio`` and any
+    numbers): the mean over the seeds, the realised training ratio's relative error per seed and its mean
+    over the seeds (the paper's "mean deviation"; the error of the mean ratio would let seeds on either side
+    of K cancel), and whether that is within the paper's 5 % (rows without a budget have no error)."""
     import numpy as np
 
+    groups = list(dict.fromkeys((row[by], row.get("steps", 0)) for row in per_run))
     rows = []
-    for k, n in sorted({(row["K"], row.get("steps", 0)) for row in per_run}):
-        runs = [row for row in per_run if row["K"] == k and row.get("steps", 0) == n]
+    for v, n in sorted(groups) if by == "K" else groups:
+        runs = [row for row in per_run if row[by] == v and row.get("steps", 0) == n]
         mean = {key: (float(np.mean([row[key] for row in runs])) if all(row[key] is not None for row in runs) else None)
-                for key in runs[0] if key not in ("K", "steps")}
-        row = {"K": k, **({"steps": n} if "steps" in runs[0] else {}), **mean, "seeds": len(runs)}
-        row["train_rel_errors"] = [abs(r["train_ratio"] - k) / k for r in runs]
-        row["train_rel_error"] = float(np.mean(row["train_rel_errors"]))
-        row["within_5pct"] = row["train_rel_error"] <= 0.05
+                for key in runs[0] if key not in (by, "steps")}
+        row = {by: v, **({"steps": n} if "steps" in runs[0] else {}), **mean, "seeds": len(runs)}
+        k = row["K"]
+        if k is not None:
+            row["train_rel_errors"] = [abs(r["train_ratio"] - k) / k for r in runs]
+            row["train_rel_error"] = float(np.mean(row["train_rel_errors"]))
+            row["within_5pct"] = row["train_rel_error"] <= 0.05
         rows.append(row)
     return rows
 

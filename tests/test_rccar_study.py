@@ -17,8 +17,8 @@ COMMITTED = Path(study_mod.__file__).resolve().parent / "results"
 def test_paper_plan_runs_seed_zero_of_every_part_first():
     runs = plan(STUDIES["paper"])
     names = [r.name for r in runs]
-    # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the seven ablations x 5 seeds
-    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 11 + 7 * 5
+    # 8 methods x 5 seeds, K x 5 seeds, c sweep, probes, the seven ablations x 5 seeds, a probe's seeds 1-4
+    assert len(names) == len(set(names)) == 8 * 5 + 4 * 5 + 4 + 11 + 7 * 5 + 4
     first = runs[:19]
     assert {r.seed for r in first} == {0} and {r.group for r in first} == {"main", "budget", "cost", "probe"}
     probes = {r.name: r.cfg for r in runs if r.group == "probe"}
@@ -26,6 +26,9 @@ def test_paper_plan_runs_seed_zero_of_every_part_first():
     for lr, name in ((0.2, "lr0.2"), (0.5, "lr0.5"), (1.0, "lr1")):  # K = 0.15 at 4x, 10x and 20x the dual step
         assert probes[f"TARC-10_K0.15_{name}_s0"] == dict(variant="tarc", max_hold=10, budget=0.15, dual_lr=lr, seed=0)
     assert probes["TARC-10_K0.25_s0"] == dict(variant="tarc", max_hold=10, budget=0.25, seed=0)  # one it can meet
+    # ... and which, as the TARC-5 sweep, runs over the main seeds: its seeds 1-4 last in the plan
+    assert [r.name for r in runs[-4:]] == [f"TARC-10_K0.25_s{s}" for s in (1, 2, 3, 4)]
+    assert all(r.group == "probe" and r.cfg == {**probes["TARC-10_K0.25_s0"], "seed": r.seed} for r in runs[-4:])
     # the sweep starts lambda at the default 0; the probes repeat it from lambda = 0.1 (the earlier default)
     assert {r.cfg["budget"] for r in runs if r.group == "budget"} == {0.3, 0.4, 0.6, 0.7}
     assert not any("lambda0" in r.cfg or "cost" in r.cfg for r in runs if r.group == "budget")
@@ -35,7 +38,7 @@ def test_paper_plan_runs_seed_zero_of_every_part_first():
     assert {r.cfg["max_hold"] for r in runs if r.method in ("TARC-3", "TARC-9")} == {3, 9}
     assert STUDIES["paper"].steps == 75_000_000 and STUDIES["paper"].envs == 2048
     ablation = [r for r in runs if r.group == "ablation"]
-    assert runs[-35:] == ablation and [r.seed for r in ablation] == [s for s in range(5) for _ in range(7)]
+    assert runs[-39:-4] == ablation and [r.seed for r in ablation] == [s for s in range(5) for _ in range(7)]
     assert ablation[0].cfg == dict(variant="tarc", max_hold=4, pin_hold=True, seed=0)
     assert ablation[1].name == "TARC-4-init4_s0" and ablation[1].cfg == dict(variant="tarc", max_hold=4, init_hold=4,
                                                                                seed=0)

@@ -115,6 +115,12 @@ def test_binding_line_reads_each_budget_against_the_free_ratio():
     two = budget_table([{"K": 0.4, "train_ratio": r, "final_lambda": 0.0} for r in (0.37, 0.43)])[0]
     assert two["train_ratio"] == pytest.approx(0.40) and two["seeds"] == 2
     assert two["train_rel_errors"] == pytest.approx([0.075, 0.075]) and not two["within_5pct"]
+    # grouped by a probe's name instead, in the order first met; a row without a budget has no error
+    probes = budget_table([{"method": m, "K": k, "train_ratio": r} for m, k, r in
+                           (("b K=0.25", 0.25, 0.24), ("a c=0", None, 0.37), ("b K=0.25", 0.25, 0.26))], by="method")
+    assert [(p["method"], p["seeds"]) for p in probes] == [("b K=0.25", 2), ("a c=0", 1)]
+    assert probes[0]["train_rel_error"] == pytest.approx(0.04) and probes[0]["train_ratio"] == pytest.approx(0.25)
+    assert "train_rel_error" not in probes[1] and probes[1]["K"] is None
 
 
 def test_status_reads_each_run_from_its_record_and_its_checkpoint(tmp_path):
