@@ -244,13 +244,13 @@ def run_one(run: Run, steps: int, envs: int, work: Path, eval_episodes: int, plo
     train_s = time.time() - t0
     res = evaluate(out, episodes=eval_episodes)
     trace = res.pop("trace")
-    train_starts = eval_train_starts(out, eval_episodes)
+    extra = {key: how(out, eval_episodes) for key, (which, how) in EXTRA_EVALS.items() if which(cfg.to_dict())}
     record = {
         "name": run.name, "method": run.method, "group": run.group, "seed": run.seed, "label": cfg.label,
         "config": cfg.to_dict(), "train": {"env_steps": summary["env_steps"],
                                           "wall_time_s": summary["curve"][-1].get("wall_time", train_s),
                                           "curve": summary["curve"]},
-        "eval": res, "eval_train_starts": train_starts, "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "eval": res, **extra, "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     study.runs.mkdir(parents=True, exist_ok=True)
     if plot and run.seed == 0:
@@ -265,10 +265,26 @@ def run_one(run: Run, steps: int, envs: int, work: Path, eval_episodes: int, plo
 def eval_train_starts(run_dir: Path, episodes: int) -> dict[str, Any]:
     """The same metrics on a fixed set of starts from the training distribution (any heading, wide
     region), where a policy that has not yet learnt the 180-degree drift still earns reward."""
+    return _eval_summary(run_dir, episodes, starts="train", seed=TRAIN_SET_SEED)
+
+
+def eval_sampled(run_dir: Path, episodes: int) -> dict[str, Any]:
+    """The training starts with the policy's holds and actions sampled, as in training, instead of its
+    mode: the policy and start distribution whose query ratio dual ascent holds at K (eq. 1), measured on
+    whole first episodes."""
+    return _eval_summary(run_dir, episodes, starts="train", seed=TRAIN_SET_SEED, deterministic=False)
+
+
+def _eval_summary(run_dir: Path, episodes: int, **kw: Any) -> dict[str, Any]:
     from robots.rccar.eval import evaluate
 
-    res = evaluate(run_dir, episodes=episodes, starts="train", seed=TRAIN_SET_SEED, keep_traces=False)
+    res = evaluate(run_dir, episodes=episodes, keep_traces=False, **kw)
     return {k: v for k, v in res.items() if k not in ("per_episode", "checkpoint")}
+
+
+EXTRA_EVALS = {"eval_train_starts": (lambda cfg: True, eval_train_starts),
+               "eval_sampled": (lambda cfg: cfg.get("budget") is not None, eval_sampled)}
+"""A run record's evaluations beside ``eval``: (which runs get it, from their config; how)."""
 
 
 def run_all(args) -> None:
@@ -294,11 +310,14 @@ def load_records(study: Study) -> list[dict[str, Any]]:
     return [json.loads(p.read_text()) for p in sorted(study.runs.glob("*.json"))]
 
 
-def _fill_train_start_evals(recs: list[dict[str, Any]], work: Path, episodes: int, study: Study) -> None:
-    """Add the training-start evaluation to run records made before it existed (from checkpoints)."""
+def _fill_extra_evals(recs: list[dict[str, Any]], work: Path, episodes: int, study: Study) -> None:
+    """Add the evaluations of :data:`EXTRA_EVALS` to run records made before they existed (from the runs'
+    checkpoints, where these are still in the work directory)."""
     for r in recs:
-        if "eval_train_starts" not in r and (work / r["name"] / "checkpoint.pt").is_file():
-            r["eval_train_starts"] = eval_train_starts(work / r["name"], episodes)
+        missing = [key for key, (which, _) in EXTRA_EVALS.items() if key not in r and which(r["config"])]
+        if missing and (work / r["name"] / "checkpoint.pt").is_file():
+            for key in missing:
+                r[key] = EXTRA_EVALS[key][1](work / r["name"], episodes)
             (study.runs / f"{r['name']}.json").write_text(json.dumps(r, indent=1, allow_nan=True))
 
 
@@ -339,7 +358,7 @@ def aggregate(args) -> dict[str, Any]:
     if not recs:
         raise SystemExit(f"rccar_study: no run results in {study.runs}; run `python -m benchmarks.rccar_study run "
                          f"--study {study.name}` first")
-    _fill_train_start_evals(recs, Path(args.work).expanduser() / study.work_subdir, args.eval_episodes, study)
+    _fill_extra_evals(recs, Path(args.work).expanduser() / study.work_subdir, args.eval_episodes, study)
     main = [r for r in recs if r["group"] == "main"]
     sets = {key: _method_stats(main, key, study) for key in EVAL_SETS}
     budget = [r for r in recs if r["group"] == "budget"]
@@ -350,6 +369,10 @@ def aggregate(args) -> dict[str, Any]:
                 "unpenalized_reward_train_starts": r.get("eval_train_starts", {}).get("unpenalized_reward"),
                 "control_frequency_hz": r["eval"]["control_frequency_hz"]} for r in budget]
     budget_rows = budget_table(per_run)
+    for row in budget_rows:  # only where a checkpoint was still there to evaluate (see _fill_extra_evals)
+        sampled = [r["eval_sampled"]["discounted_query_ratio"] for r in budget
+                   if r["config"]["budget"] == row["K"] and "eval_sampled" in r]
+        row["eval_sampled_ratio"], row["eval_sampled_seeds"] = (float(np.mean(sampled)) if sampled else None), len(sampled)
     cost_runs = [r for r in recs if r["group"] == "cost"]
     main_c = [r for r in main if r["method"] == f"TARC-{COST_HOLD}" and r["seed"] == 0]
     cost_rows = sorted([{"c": r["config"]["cost"], "unpenalized_reward": r["eval"]["unpenalized_reward"],
@@ -362,7 +385,10 @@ def aggregate(args) -> dict[str, Any]:
                   "lowest_ratio": lowest_query_ratio(r["config"]["max_hold"],
                                                      make_ppo_config(RCCarTrainConfig(**r["config"])).gamma),
                   "train_ratio": float(np.mean([c["query_ratio"] for c in r["train"]["curve"][-5:]])),
-                  "eval_ratio": r["eval"]["discounted_query_ratio"], "final_cost": r["train"]["curve"][-1]["cost"],
+                  "eval_ratio": r["eval"]["discounted_query_ratio"],
+                  "eval_ratio_train_starts": r.get("eval_train_starts", {}).get("discounted_query_ratio"),
+                  "eval_sampled_ratio": r.get("eval_sampled", {}).get("discounted_query_ratio"),
+                  "final_cost": r["train"]["curve"][-1]["cost"],
                   "control_frequency_hz": r["eval"]["control_frequency_hz"],
                   "unpenalized_reward": r["eval"]["unpenalized_reward"],
                   "unpenalized_reward_train_starts": r.get("eval_train_starts", {}).get("unpenalized_reward")}
@@ -632,6 +658,12 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
             out.append(f"| {r['K']:g} | {r['seeds']} | {r['train_ratio']:.3f} | {100 * r['train_rel_error']:.1f}% "
                        f"({'within' if r['within_5pct'] else 'outside'} 5%) | {r['eval_ratio']:.3f} | {r['final_lambda']:.3f} | "
                        f"{r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} |")
+        sampled = [r for r in s["budget_study"] if r.get("eval_sampled_seeds")]
+        if sampled:
+            out += ["", "Realised ratio on the training starts with holds and actions sampled as in training (the seeds "
+                    "whose checkpoint was kept): " + "; ".join(
+                        f"K = {r['K']:g}: {r['eval_sampled_ratio']:.3f} ({r['eval_sampled_seeds']} "
+                        f"seed{'s' if r['eval_sampled_seeds'] > 1 else ''})" for r in sampled) + "."]
         out += ["", f"Plot: `{study.out('budget.png').name}`; ratio and lambda along training: "
                 f"`{study.out('budget_traces.png').name}`. Numbers are means over seeds; the error is each seed's "
                 "|ratio - K| / K, averaged. Paper (figure 3, Go1): realised ratio within 5% of K for every K (mean "
@@ -644,17 +676,22 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
         out += ["", "Paper: the RC car's frequency is insensitive to c (each TARC-i keeps its rate).", ""]
     if s.get("probes"):
         out += ["## Can the budget bind? (targeted runs)", "",
-                "| run | seeds | c | K | lowest ratio | realised ratio (training) | error (mean over seeds) | realised ratio (evaluation) | final c / lambda | control freq (Hz) | unpenalised (eval starts) | unpenalised (train starts) |",
+                "| run | seeds | c | K | lowest ratio | realised ratio (training) | error (mean over seeds) | realised ratio (evaluation: eval starts / train starts / train starts, sampled) | final c / lambda | control freq (Hz) | unpenalised (eval starts) | unpenalised (train starts) |",
                 "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         out += [f"| {r['method']} | {r['seeds']} | {r['c']:g} | {fmt(r['K'], 2)} | {r['lowest_ratio']:.4f} | "
                 f"{r['train_ratio']:.3f} | {fmt(100 * r['train_rel_error'], 1) + '%' if 'train_rel_error' in r else '-'} | "
-                f"{r['eval_ratio']:.3f} | {r['final_cost']:.3f} | {r['control_frequency_hz']:.2f} | "
+                f"{r['eval_ratio']:.3f} / {fmt(r['eval_ratio_train_starts'], 3)} / "
+                f"{fmt(r['eval_sampled_ratio'], 3) if r['K'] is not None else '-'} | "
+                f"{r['final_cost']:.3f} | {r['control_frequency_hz']:.2f} | "
                 f"{r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} |" for r in s["probes"]]
         out += ["", "With c = 0 the query ratio is what the task reward alone chooses; a budget K above it cannot bind "
                 "(eq. 1 is an inequality), a budget below it must be tracked by dual ascent. The lowest ratio is every "
                 "decision held the longest, (1 - gamma) / (1 - gamma^i): a K below it cannot be met at all, the ratio "
                 "can at best reach that floor and lambda keeps rising. Numbers are means over the seeds; the error is each "
-                "seed's |ratio - K| / K, averaged.", ""]
+                "seed's |ratio - K| / K, averaged. The evaluation takes the policy's mode (its most likely hold) on the "
+                "evaluation starts and on the training starts; sampled, it draws holds and actions as in training, on "
+                "the training starts: the policy and starts whose ratio dual ascent holds at K, on whole first "
+                "episodes instead of the training rollouts.", ""]
     for a in s.get("ablations", []):
         out += [f"## Ablation: {a['method']}, against {a['free']} and {a['fixed']}", "",
                 f"{a['method']} {a['about']}.", "",

@@ -211,3 +211,24 @@ def test_ablation_reading_follows_the_sign_where_one_test_finds_no_difference(fr
             + [_record("PPO-30Hz", "main", 0, 150.0, 100.0, 30.0)])
     (a,) = study_mod._ablations(recs, STUDIES["paper"])
     assert study_mod._ablation_reading(a, "eval_train_starts") == reading
+
+
+def test_a_budget_run_records_its_sampled_evaluation_and_an_older_record_gets_it_from_its_checkpoint(tmp_path,
+                                                                                                       monkeypatch):
+    """``eval_sampled`` (holds and actions drawn as in training: the ratio dual ascent holds at K) is written
+    for runs with a budget only, and added to a record made before it existed from the run's checkpoint."""
+    import json
+
+    monkeypatch.setattr(study_mod, "RESULTS", tmp_path)
+    study = STUDIES["paper"]
+    runs = [study_mod.Run(f"{name}_s0", name, "probe", 0, dict(variant="tarc", max_hold=4, compile=False, seed=0, **kw))
+            for name, kw in (("K", dict(budget=0.3)), ("c", dict(cost=0.1)))]
+    recs = [study_mod.run_one(r, steps=1, envs=4, work=tmp_path / "work", eval_episodes=4, plot=False, study=study)
+            for r in runs]
+    sampled, free = recs
+    assert "eval_sampled" not in free and sampled["eval"]["deterministic"] and not sampled["eval_sampled"]["deterministic"]
+    assert sampled["eval_sampled"]["starts"] == "train" and 0 < sampled["eval_sampled"]["discounted_query_ratio"] <= 1
+    stored = json.loads((study.runs / "K_s0.json").read_text())
+    del stored["eval_sampled"]
+    study_mod._fill_extra_evals([stored], tmp_path / "work", 4, study)  # reproducible: seeded like the first
+    assert json.loads((study.runs / "K_s0.json").read_text())["eval_sampled"] == sampled["eval_sampled"]
