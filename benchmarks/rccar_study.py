@@ -24,7 +24,8 @@ other seeds of 1. and 2.):
    (seed 0; paper study: seeds 0-4);
 3. the soft-constraint sensitivity (appendix C): TARC-4 with c in {0.01, 0.03, 0.3, 1.0}, seed 0
    (c = 0.1 is the main comparison's TARC-4);
-4. paper study: targeted seed-0 probes of the hard constraint, and ablations over seeds 0-4 that tell
+4. paper study: targeted probes of the hard constraint (seed 0; TARC-10 at a budget it can meet over
+   seeds 0-4), and ablations over seeds 0-4 that tell
    why TARC-4 trails PPO-7.5Hz at the rate it settles at: TARC-4 with its hold pinned at 4
    (``--pin-hold``), TARC-4 whose hold starts at 4 (``--init-hold 4``), TARC-4 whose hold head has its
    own network (``--separate-hold-net``), and TARC-5 / TARC-10 / TARC-3 / TARC-9 with their own hold
@@ -168,7 +169,7 @@ class Study:
     budget_seeds: tuple[int, ...]   # seeds of the hard-constraint sweep
     methods: tuple                  # the main comparison's (method, config) pairs
     work_subdir: str = ""           # its checkpoints' folder below --work
-    probes: tuple = ()              # targeted seed-0 runs (PROBES)
+    probes: tuple = ()              # targeted runs, seed 0 (PROBES; REPEATED_PROBES over SEEDS)
     ablations: tuple = ()           # targeted runs over the seeds (ABLATIONS)
 
     @property
