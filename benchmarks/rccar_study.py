@@ -682,7 +682,7 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
         out += [f"| {r['method']} | {r['seeds']} | {r['c']:g} | {fmt(r['K'], 2)} | {r['lowest_ratio']:.4f} | "
                 f"{r['train_ratio']:.3f} | {fmt(100 * r['train_rel_error'], 1) + '%' if 'train_rel_error' in r else '-'} | "
                 f"{r['eval_ratio']:.3f} / {fmt(r['eval_ratio_train_starts'], 3)} / "
-                f"{fmt(r['eval_sampled_ratio'], 3) if r['K'] is not None else '-'} | "
+                f"{fmt(r['eval_sampled_ratio'], 3) if r['eval_sampled_ratio'] is not None else '-'} | "
                 f"{r['final_cost']:.3f} | {r['control_frequency_hz']:.2f} | "
                 f"{r['unpenalized_reward']:.1f} | {fmt(r['unpenalized_reward_train_starts'], 1)} |" for r in s["probes"]]
         out += ["", "With c = 0 the query ratio is what the task reward alone chooses; a budget K above it cannot bind "
@@ -692,7 +692,8 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
                 "seed's |ratio - K| / K, averaged. The evaluation takes the policy's mode (its most likely hold) on the "
                 "evaluation starts and on the training starts; sampled, it draws holds and actions as in training, on "
                 "the training starts: the policy and starts whose ratio dual ascent holds at K, on whole first "
-                "episodes instead of the training rollouts.", ""]
+                "episodes instead of the training rollouts (-: a run without a budget, or whose checkpoint was not "
+                "kept).", ""]
     for a in s.get("ablations", []):
         out += [f"## Ablation: {a['method']}, against {a['free']} and {a['fixed']}", "",
                 f"{a['method']} {a['about']}.", "",
