@@ -322,6 +322,25 @@ def _fill_extra_evals(recs: list[dict[str, Any]], work: Path, episodes: int, stu
             (study.runs / f"{r['name']}.json").write_text(json.dumps(r, indent=1, allow_nan=True))
 
 
+def _probe_comparisons(recs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each repeated probe's unpenalised reward on the training starts against its TARC-i's matched fixed rate,
+    PPO-30Hz and the TARC-i itself at c = 0.1 (the main comparison's runs), as the main TARC-i are tested."""
+    out = {}
+    for name in REPEATED_PROBES:
+        runs = [r for r in recs if r["group"] == "probe" and r["name"].rsplit("_s", 1)[0] == name]
+        if not runs:
+            continue
+        tarc = f"TARC-{runs[0]['config']['max_hold']}"
+        reward = lambda rs: [r["eval_train_starts"]["unpenalized_reward"] for r in rs]  # noqa: E731
+        hz = [r["eval_train_starts"]["control_frequency_hz"] for r in runs]
+        for base, label in ((MATCHED[tarc], MATCHED[tarc]), ("PPO-30Hz", "PPO-30Hz"), (tarc, f"{tarc} (c = 0.1)")):
+            others = [r for r in recs if r["group"] == "main" and r["method"] == base]
+            out[f"{runs[0]['method']} vs {label}"] = {"mean": float(sum(reward(runs)) / len(runs)),
+                                                      "control_frequency_hz": float(sum(hz) / len(hz)),
+                                                      **compare(reward(runs), reward(others))}
+    return out
+
+
 def _method_stats(main: list[dict[str, Any]], key: str, study: Study) -> dict[str, Any]:
     """Per-method table, TARC-vs-baseline tests, travel ratios and settled frequencies on one eval set."""
     import numpy as np
@@ -404,7 +423,8 @@ def aggregate(args) -> dict[str, Any]:
     iterations = {m: float(np.mean([len(r["train"]["curve"]) for r in main if r["method"] == m]))
                   for m, _ in study.methods if any(r["method"] == m for r in main)}
     summary = {"eval_sets": sets, "budget_study": budget_rows, "cost_sweep": cost_rows, "probes": probe_rows,
-               "ablations": _ablations(recs, study), "ppo_iterations": iterations,
+               "probe_comparisons": _probe_comparisons(recs), "ablations": _ablations(recs, study),
+               "ppo_iterations": iterations,
                "budget_note": budget_note, "runs": len(recs), "steps_per_run": steps, "envs": envs,
                "paper": {"steps": PAPER_STEPS, "envs": PAPER_ENVS, "settled_hz": PAPER_FREQ,
                          "throttle_travel_reduction_hw": PAPER_TRAVEL_REDUCTION}}
@@ -694,6 +714,13 @@ def _write_note(s: dict[str, Any], study: Study) -> None:
                 "the training starts: the policy and starts whose ratio dual ascent holds at K, on whole first "
                 "episodes instead of the training rollouts (-: a run without a budget, or whose checkpoint was not "
                 "kept).", ""]
+        for pair, c in s.get("probe_comparisons", {}).items():
+            if "delta" in c:
+                out.append(f"- **{pair}** (training starts, {c['n'][0]} against {c['n'][1]} seeds): {c['mean']:.1f} "
+                           f"at {c['control_frequency_hz']:.2f} Hz, "
+                           f"{c['delta']:+.1f} [{c['delta_ci'][0]:+.1f}, {c['delta_ci'][1]:+.1f}], permutation p = "
+                           f"{c['permutation_p']:.3f}, TOST p = {c['tost_p']:.3f}: {equivalence_words(c)}.")
+        out += [""] if s.get("probe_comparisons") else []
     for a in s.get("ablations", []):
         out += [f"## Ablation: {a['method']}, against {a['free']} and {a['fixed']}", "",
                 f"{a['method']} {a['about']}.", "",

@@ -232,3 +232,16 @@ def test_a_budget_run_records_its_sampled_evaluation_and_an_older_record_gets_it
     del stored["eval_sampled"]
     study_mod._fill_extra_evals([stored], tmp_path / "work", 4, study)  # reproducible: seeded like the first
     assert json.loads((study.runs / "K_s0.json").read_text())["eval_sampled"] == sampled["eval_sampled"]
+
+
+def test_a_repeated_probe_is_tested_against_its_matched_rate_ppo30_and_its_tarc_at_the_default_cost():
+    recs = [_record(m, "main", s, v + s, 0.0, 7.5) for m, v in (("PPO-7.5Hz", 137.0), ("PPO-30Hz", 143.0),
+                                                                ("TARC-10", 103.0), ("TARC-5", 126.0)) for s in range(5)]
+    probe = [{**_record("TARC-10 K=0.25", "probe", s, 134.0 + s, 0.0, 7.0), "name": f"TARC-10_K0.25_s{s}",
+              "config": {"max_hold": 10, "budget": 0.25}} for s in range(5)]
+    other = {**_record("TARC-10 K=0.15", "probe", 0, 90.0, 0.0, 4.0), "name": "TARC-10_K0.15_s0"}  # not repeated
+    c = study_mod._probe_comparisons(recs + probe + [other])
+    assert list(c) == ["TARC-10 K=0.25 vs PPO-7.5Hz", "TARC-10 K=0.25 vs PPO-30Hz", "TARC-10 K=0.25 vs TARC-10 (c = 0.1)"]
+    assert [round(v["delta"], 6) for v in c.values()] == [-3.0, -9.0, 31.0]
+    assert all(v["n"] == [5, 5] and v["mean"] == 136.0 and v["control_frequency_hz"] == 7.0 for v in c.values())
+    assert c["TARC-10 K=0.25 vs PPO-30Hz"]["permutation_p"] == pytest.approx(2 / 252)  # every seed below: exact p
