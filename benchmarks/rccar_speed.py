@@ -261,6 +261,9 @@ def gemm_floor(variant: str, envs: int, threads: int, repeats: int = 3, library:
     from robots.rccar import SPEC
     from robots.rccar.config import RCCarTrainConfig
 
+    if library not in ("torch", "numpy"):
+        raise ValueError(f"gemm_floor: library must be 'torch' or 'numpy', got {library!r}")
+
     torch.set_num_threads(threads)
     kw = dict(variant="tarc", max_hold=4) if variant == "tarc4" else dict(variant="fixed", rate=30.0)
     cfg = RCCarTrainConfig(num_envs=envs, compile=False, seed=0, **kw)
@@ -270,8 +273,6 @@ def gemm_floor(variant: str, envs: int, threads: int, repeats: int = 3, library:
     nets = ((ppo.batch_size * (ppo.unroll_length + 1), (env.obs_dim, *ppo.critic_hidden, 1)),
             (ppo.batch_size * ppo.unroll_length, (env.obs_dim, *ppo.policy_hidden, heads)))
     g = torch.Generator().manual_seed(0)
-    if library not in ("torch", "numpy"):
-        raise ValueError(f"gemm_floor: library must be 'torch' or 'numpy', got {library!r}")
     array = (lambda t: t) if library == "torch" else (lambda t: t.numpy())  # noqa: E731
     mats = [(*(array(torch.randn(*shape, generator=g)) for shape in ((rows, d_in), (d_in, d_out), (rows, d_out))), i > 0)
             for rows, dims in nets for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:]))]

@@ -332,12 +332,13 @@ def _probe_comparisons(recs: list[dict[str, Any]]) -> dict[str, Any]:
             continue
         tarc = f"TARC-{runs[0]['config']['max_hold']}"
         reward = lambda rs: [r["eval_train_starts"]["unpenalized_reward"] for r in rs]  # noqa: E731
+        mine = reward(runs)
         hz = [r["eval_train_starts"]["control_frequency_hz"] for r in runs]
-        for base, label in ((MATCHED[tarc], MATCHED[tarc]), ("PPO-30Hz", "PPO-30Hz"), (tarc, f"{tarc} (c = 0.1)")):
+        at = {"mean": sum(mine) / len(mine), "control_frequency_hz": sum(hz) / len(hz)}
+        for base in (MATCHED[tarc], "PPO-30Hz", tarc):
+            label = f"{tarc} (c = 0.1)" if base == tarc else base
             others = [r for r in recs if r["group"] == "main" and r["method"] == base]
-            out[f"{runs[0]['method']} vs {label}"] = {"mean": float(sum(reward(runs)) / len(runs)),
-                                                      "control_frequency_hz": float(sum(hz) / len(hz)),
-                                                      **compare(reward(runs), reward(others))}
+            out[f"{runs[0]['method']} vs {label}"] = {**at, **compare(mine, reward(others))}
     return out
 
 
